@@ -1,0 +1,189 @@
+"""`python -m core bench`: time the detector's interactive and full-frame paths on this machine.
+
+Measures, with the weights loaded: a K_d / θ change (localise + detection_overlay) on a 224 crop and
+on a 1920x1080 frame (median of repeats); the first detection on a 224 crop (score + localise) warm
+and cold (including the weights load); full-frame scoring time; peak memory (process max RSS and
+the tracemalloc peak of numpy buffers during the full-frame score). Prints a table, writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+from pathlib import Path
+
+from core.cli.score import add_weights_arguments
+
+# K_d / θ settings cycled through, like a user dragging the sliders.
+SETTINGS = ((11, 0.95), (21, 0.5), (7, 0.9), (35, 0.3), (15, 0.7))
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "bench", help="time detection on this machine", description=__doc__.splitlines()[0]
+    )
+    add_weights_arguments(parser)
+    parser.add_argument("--json", type=Path, default=None, help="write the figures here")
+    parser.add_argument("--repeats", type=int, default=15, help="repeats per timed step")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic inputs")
+    parser.set_defaults(func=run)
+
+
+def _median_s(step, repeats: int) -> float:
+    times = []
+    for i in range(repeats):
+        start = time.perf_counter()
+        step(i)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _synthetic_frame(seed: int, width: int = 1920, height: int = 1080):
+    """A textured frame with a perspective track; stands in when no demo frame generator exists."""
+    import cv2
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    image = rng.integers(60, 200, (height, width, 3), dtype=np.uint8)
+    image = cv2.GaussianBlur(image, (0, 0), 2.0)
+    mask = np.zeros((height, width), np.uint8)
+    # ~1.5 m gauge seen by the default camera (fx 1900 px, 2.6 m up): ~380 px wide at the bottom
+    near_half, far_half, horizon = 190, 3, int(0.45 * height)
+    centre = width // 2
+    polygon = np.array(
+        [
+            [centre - near_half, height - 1],
+            [centre + near_half, height - 1],
+            [centre + far_half, horizon],
+            [centre - far_half, horizon],
+        ],
+        np.int32,
+    )
+    cv2.fillPoly(mask, [polygon], 1)
+    return image, mask, "synthetic trapezoid track (core.data.synth.make_demo_frame unavailable)"
+
+
+def _current_rss_mb() -> float | None:
+    """Resident set size now (Linux /proc), for the baseline under a peak; None elsewhere."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def _demo_frame(seed: int):
+    try:
+        from core.data.synth import make_demo_frame
+
+        frame = make_demo_frame(seed, width=1920, height=1080, with_obstacle=True)
+    except ImportError:  # the world renderer is optional for timing
+        return _synthetic_frame(seed)
+    return frame.image, frame.rail_mask, f"core.data.synth.make_demo_frame({seed})"
+
+
+def run(args: argparse.Namespace) -> int:
+    import resource
+    import tracemalloc
+
+    import numpy as np
+    import torch
+
+    from core import viz
+    from core.cli.score import detector_from_args
+    from core.detect.localise import localise
+    from core.io.images import write_text
+
+    if args.repeats < 1:
+        raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
+    rng = np.random.default_rng(args.seed)
+    crop = rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)
+    crop_mask = np.zeros((224, 224), np.uint8)
+    crop_mask[:, 56:168] = 1
+
+    start = time.perf_counter()
+    detector = detector_from_args(args)
+    load_s = time.perf_counter() - start
+    start = time.perf_counter()
+    crop_score = detector.score(crop, crop_mask)
+    k, theta = detector.default_kernel, detector.default_threshold
+    localise(crop_score.anomaly_map, crop_score.rail_mask, k, theta)
+    first_s = time.perf_counter() - start
+
+    def crop_detect(_: int) -> None:
+        score = detector.score(crop, crop_mask)
+        localise(score.anomaly_map, score.rail_mask, k, theta)
+
+    crop_detect_s = _median_s(crop_detect, args.repeats)
+
+    def retune(anomaly, mask, image):
+        def step(i: int) -> None:
+            kernel, threshold = SETTINGS[i % len(SETTINGS)]
+            viz.detection_overlay(image, localise(anomaly, mask, kernel, threshold))
+
+        return step
+
+    crop_retune_s = _median_s(retune(crop_score.anomaly_map, crop_mask, crop), args.repeats)
+
+    frame, frame_mask, frame_source = _demo_frame(args.seed)
+    rss_before_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss_now_mb = _current_rss_mb()
+    tracemalloc.start()
+    start = time.perf_counter()
+    frame_score = detector.score(frame, frame_mask)
+    frame_score_s = time.perf_counter() - start
+    _, traced_peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    rss_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    # Scores of an untrained net hover near 0.5, so θ = 0.3 floods the frame: the worst case.
+    frame_retune_s = _median_s(retune(frame_score.anomaly_map, frame_mask, frame), args.repeats)
+
+    figures = {
+        "weights": detector.name,
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "repeats": args.repeats,
+        "load_s": load_s,
+        "crop_first_detect_s": first_s,
+        "crop_cold_detect_s": load_s + first_s,
+        "crop_detect_median_s": crop_detect_s,
+        "crop_retune_median_s": crop_retune_s,
+        "frame_size": [int(frame.shape[1]), int(frame.shape[0])],
+        "frame_source": frame_source,
+        "frame_crops": len(frame_score.crops),
+        "frame_rail_coverage": float(
+            (frame_score.coverage & (frame_mask != 0)).sum() / max(1, int(frame_mask.sum()))
+        ),
+        "frame_score_s": frame_score_s,
+        "frame_retune_median_s": frame_retune_s,
+        "rss_peak_before_frame_mb": rss_before_mb,
+        "rss_before_frame_mb": rss_now_mb,
+        "rss_peak_mb": rss_peak_mb,
+        "frame_traced_peak_mb": traced_peak / 2**20,
+    }
+    rows = [
+        ("weights load", figures["load_s"], "s"),
+        ("224 crop: first detect (loaded)", first_s, "s"),
+        ("224 crop: cold detect (load + first)", load_s + first_s, "s"),
+        ("224 crop: detect, median", crop_detect_s, "s"),
+        ("224 crop: K_d/θ change, median", crop_retune_s * 1000, "ms"),
+        (f"1920x1080: score ({len(frame_score.crops)} crops)", frame_score_s, "s"),
+        ("1920x1080: K_d/θ change, median", frame_retune_s * 1000, "ms"),
+        ("RSS before scoring the frame", rss_now_mb or float("nan"), "MB"),
+        ("peak RSS (process, after the frame)", rss_peak_mb, "MB"),
+        ("1920x1080: traced numpy peak", figures["frame_traced_peak_mb"], "MB"),
+    ]
+    print(f"weights {detector.name}, {figures['threads']} torch threads, frame: {frame_source}")
+    for label, value, unit in rows:
+        print(f"  {label:<42} {value:9.3f} {unit}")
+    if args.json is not None:
+        write_text(args.json, json.dumps(figures, indent=1) + "\n")
+        print(f"figures written to {args.json}")
+    return 0

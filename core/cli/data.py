@@ -1,0 +1,140 @@
+"""``python -m core data ...``: generate and convert datasets.
+
+Sub-commands:
+    synth    full world frames (NAME.png, NAME_mask.png, NAME.json)
+    crops    obstacle-free 224 rail crops: from the world (training positives) or from RailSem19
+    fishy    FishyRails evaluation crops (obstacle crops + clean twins): world, or RailSem19 + VOC
+    preview  a contact sheet of world scenes with their rail masks
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"size must look like 1920x1080, got {text!r}") from err
+    if width < 64 or height < 64:
+        raise argparse.ArgumentTypeError(f"size must be at least 64x64, got {text!r}")
+    return width, height
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("data", help="generate world data, FishyRails sets and crops")
+    sub = parser.add_subparsers(dest="data_command", metavar="SUBCOMMAND", required=True)
+
+    synth = sub.add_parser("synth", help="full world frames with rail masks and JSON records")
+    synth.add_argument("--out", type=Path, required=True)
+    synth.add_argument("--n", type=_positive, default=16)
+    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--size", type=_size, default=(1920, 1080), help="WxH, default 1920x1080")
+    synth.set_defaults(func=run, action="synth")
+
+    crops = sub.add_parser("crops", help="obstacle-free rail crops (world, or --railsem19 ROOT)")
+    crops.add_argument("--out", type=Path, required=True)
+    crops.add_argument("--railsem19", type=Path, default=None, help="RailSem19 folder")
+    crops.add_argument("--n", type=_positive, default=1000, help="world crops to write")
+    crops.add_argument("--seed", type=int, default=0)
+    crops.add_argument("--size", type=_size, default=(1920, 1080))
+    crops.add_argument("--start", default="rs00000", help="first RailSem19 frame name")
+    crops.add_argument("--end", default="rs07499", help="last RailSem19 frame name")
+    crops.add_argument("--max-frames", type=_positive, default=None)
+    crops.set_defaults(func=run, action="crops")
+
+    fishy = sub.add_parser("fishy", help="FishyRails crops: obstacle crops + their clean twins")
+    fishy.add_argument("--out", type=Path, required=True)
+    fishy.add_argument("--n", type=_positive, default=200, help="obstacle crops (world)")
+    fishy.add_argument("--seed", type=int, default=123)
+    fishy.add_argument("--size", type=_size, default=(1920, 1080))
+    fishy.add_argument("--obstacles-per-frame", type=_positive, default=1)
+    fishy.add_argument("--railsem19", type=Path, default=None, help="paste on RailSem19 frames")
+    fishy.add_argument("--voc", type=Path, default=None, help="PascalVOC 2012 obstacle source")
+    fishy.add_argument("--start", default="rs07500")
+    fishy.add_argument("--end", default="rs08499")
+    fishy.add_argument("--max-frames", type=_positive, default=None)
+    fishy.add_argument(
+        "--workers",
+        type=_positive,
+        default=None,
+        help="processes for world frames (default: up to 2 CPUs); output does not depend on it",
+    )
+    fishy.set_defaults(func=run, action="fishy")
+
+    preview = sub.add_parser("preview", help="contact sheet of world scenes with masks overlaid")
+    preview.add_argument("--out", type=Path, required=True, help="PNG file")
+    preview.add_argument("--n", type=_positive, default=48)
+    preview.add_argument(
+        "--seed", type=int, default=0, help="first scene seed (tiles: S, S+1, ...)"
+    )
+    preview.set_defaults(func=run, action="preview")
+
+
+def run(args: argparse.Namespace) -> int:
+    from core.data import synth
+
+    if args.action == "synth":
+        stats = synth.write_synth_frames(args.out, args.n, args.seed, size=args.size)
+    elif args.action == "crops":
+        if args.railsem19 is not None:
+            stats = synth.write_railsem19_crops(
+                args.railsem19,
+                args.out,
+                start=args.start,
+                end=args.end,
+                max_frames=args.max_frames,
+            )
+        else:
+            paths = synth.write_world_crops(args.out, args.n, args.seed, size=args.size)
+            stats = {"crops": len(paths)}
+    elif args.action == "fishy":
+        if args.railsem19 is not None:
+            stats = synth.write_fishy_railsem19(
+                args.railsem19,
+                args.out,
+                voc=args.voc,
+                seed=args.seed,
+                start=args.start,
+                end=args.end,
+                obstacles_per_frame=args.obstacles_per_frame,
+                max_frames=args.max_frames,
+            ).to_json()
+        else:
+            if args.voc is not None:
+                from core.world.obstacles import ObstacleBank
+
+                bank = ObstacleBank.from_voc(args.voc)
+            else:
+                bank = None
+            stats = synth.write_fishy(
+                args.out,
+                args.n,
+                args.seed,
+                obstacles_per_frame=args.obstacles_per_frame,
+                size=args.size,
+                bank=bank,
+            ).to_json()
+    elif args.action == "preview":
+        from core.io.images import write_png
+        from core.world.preview import contact_sheet
+
+        # Tile i is scene seed S + i, so any tile can be re-rendered alone with sample_scene(S + i).
+        sheet = contact_sheet(list(range(args.seed, args.seed + args.n)))
+        write_png(args.out, sheet)
+        stats = {"sheet": str(args.out), "n": args.n}
+    else:  # pragma: no cover - argparse restricts the choices
+        raise ValueError(f"unknown data command {args.action!r}")
+    summary = {k: v for k, v in stats.items() if not isinstance(v, (list, dict))}
+    print(json.dumps(summary, sort_keys=True))
+    return 0

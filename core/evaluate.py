@@ -1,0 +1,316 @@
+"""Evaluate a detector on a folder-format data set: pixel AUROC / AP / FPR95 and F1 over (K_d, θ).
+
+The protocol is the seed's (§7.4-7.6) with its bugs fixed (§12 items 19-24):
+
+- Evaluation mask E = the rail mask NAME_mask.png; scores outside E do not count.
+- Pixel metrics pool the E pixels of every positive image that has NAME_obstacle.png: obstacle
+  pixels inside E are positives, the other E pixels negatives. Scores are binned floor(1000·s).
+- Image level: density ρ = box_{K_d}(s·E), found = max ρ > θ, the paper's ρ_θ-weighted centroid;
+  TP = found and centroid strictly inside the ground-truth box ("conf_correct"; a misplaced
+  detection on a positive is an FN only), FP = found on a negative. F1 = 2TP / (2TP + FP + FN).
+- Ground truth ("flag", default): positive = NAME.txt flag 1, box from NAME.txt, the same for every
+  K_d. "seed" reproduces the seed's K_d-dependent rule (in-rail obstacle fills > 30 % of a K_d
+  window, box = in-rail obstacle pixels); it needs NAME_obstacle.png.
+- Every image is evaluated (the seed stopped after 4001).
+- Full frames (> 512 px) are scored in crops along the track; rail pixels no crop reaches keep
+  score 0 and still count (as "railway"), so a detector is not rewarded for missing the far field.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.detect.localise import DENSITY_KERNELS, THRESHOLDS, check_kernel, check_threshold
+from core.metrics.localisation import Counts, GroundTruthMode, LocalisationCounter, f1
+from core.metrics.localisation import precision as precision_of
+from core.metrics.localisation import recall as recall_of
+from core.metrics.pixel import (
+    ScoreHistogram,
+    average_precision,
+    downsample_roc,
+    fpr_at_tpr,
+    pixel_auroc,
+    roc_curve,
+)
+
+Progress = Callable[[int, int], None]
+REQUIRED_KEYS = (
+    "auroc",
+    "ap",
+    "fpr95",
+    "f1_best",
+    "k_best",
+    "theta_best",
+    "f1_default",
+    "k",
+    "theta",
+    "n",
+    "n_pos",
+)
+# PatchClass21 in the paper (seed §7.7), for score folders evaluated without a card.
+FALLBACK_SETTING = (11, 0.95)
+
+
+class PrecomputedScores:
+    """Anomaly maps read from NAME_score.npy files (e.g. written by `python -m core score`).
+
+    Lets `evaluate_folder` judge maps made by any implementation with the same protocol.
+
+    Args:
+        scores_dir: folder holding NAME_score.npy, (H, W) float in [0, 1], per image NAME.
+        card: a weights card for the default (K_d, θ), or None.
+        name: label for the report's `weights` key.
+    """
+
+    def __init__(
+        self, scores_dir: str | os.PathLike, card: dict | None = None, name: str = ""
+    ) -> None:
+        self.scores_dir = Path(scores_dir)
+        if not self.scores_dir.is_dir():
+            raise FileNotFoundError(f"{self.scores_dir}: no such scores folder")
+        self.card = dict(card or {})
+        self.name = name or f"scores:{self.scores_dir}"
+
+    def score_sample(self, sample: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        """(anomaly map, None); the sample's own rail mask is the evaluation mask."""
+        path = self.scores_dir / f"{sample.name}_score.npy"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no score file for image {sample.name!r}")
+        scores = np.load(path, allow_pickle=False)
+        expected = tuple(np.asarray(sample.image).shape[:2])
+        if scores.shape != expected:
+            raise ValueError(f"{path}: shape {scores.shape} but the image is {expected}")
+        if not np.issubdtype(scores.dtype, np.floating):
+            raise ValueError(f"{path}: scores must be floating point, got {scores.dtype}")
+        return scores.astype(np.float32, copy=False), None
+
+
+def _default_setting(detector: Any) -> tuple[int, float]:
+    card = getattr(detector, "card", None) or {}
+    setting = card.get("localise") or {}
+    k = setting.get("density_kernel", FALLBACK_SETTING[0])
+    t = setting.get("threshold", FALLBACK_SETTING[1])
+    return check_kernel(k), check_threshold(t)
+
+
+def _score(detector: Any, sample: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Anomaly map and evaluation mask of one sample."""
+    if hasattr(detector, "score_sample"):
+        scores, mask = detector.score_sample(sample)
+    else:
+        result = detector.score(sample.image, sample.rail_mask)
+        scores, mask = result.anomaly_map, result.rail_mask
+    if sample.rail_mask is not None:
+        mask = sample.rail_mask
+    if mask is None:
+        raise ValueError(f"image {sample.name!r} has no rail mask (NAME_mask.png)")
+    return scores, np.asarray(mask) != 0
+
+
+def _scored_samples(detector: Any, samples: Iterable[Any]):
+    """Yield (sample, anomaly map, evaluation mask) in order, batching same-size crops.
+
+    Crop-sized images with a rail mask go through the network `tiling.batch_size` at a time
+    (one forward per batch instead of per image: ~5x faster on a GPU for 224 crops).
+    """
+    batched = callable(getattr(detector, "score_crops", None)) and not hasattr(
+        detector, "score_sample"
+    )
+    if not batched:
+        for sample in samples:
+            yield (sample, *_score(detector, sample))
+        return
+    limit = detector.tiling.batch_size
+    pending: list[Any] = []
+
+    def flush():
+        maps = detector.score_crops(np.stack([np.asarray(p.image) for p in pending]))
+        for done, scores in zip(pending, maps, strict=True):
+            yield done, scores, np.asarray(done.rail_mask) != 0
+        pending.clear()
+
+    for sample in samples:
+        image = np.asarray(sample.image)
+        batchable = sample.rail_mask is not None and detector.is_crop_sized(image.shape)
+        if pending and (
+            not batchable or image.shape != pending[0].image.shape or len(pending) >= limit
+        ):
+            yield from flush()
+        if batchable:
+            pending.append(sample)
+        else:
+            yield (sample, *_score(detector, sample))
+    if pending:
+        yield from flush()
+
+
+def _none_if_nan(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def evaluate_samples(
+    detector: Any,
+    samples: Iterable[Any],
+    *,
+    kernels: Sequence[int] = DENSITY_KERNELS,
+    thresholds: Sequence[float] = THRESHOLDS,
+    default: tuple[int, float] | None = None,
+    gt: GroundTruthMode = "flag",
+    total: int | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Evaluate a detector on samples; see the module docstring for the protocol.
+
+    Args:
+        detector: a `LocalDetector` (or anything with ``score(image, rail_mask)`` returning a
+            ScoreResult and a ``card``), or an object with ``score_sample(sample)`` such as
+            `PrecomputedScores`.
+        samples: `core.data.folder.Sample`-like objects (name, image, rail_mask, obstacle_mask,
+            has_obstacle, box).
+        kernels: K_d grid (odd px).
+        thresholds: θ grid in [0, 1).
+        default: (K_d, θ) for `f1_default` and `per_image`; None -> the detector card's
+            ``localise`` setting (11, 0.95 without one).
+        gt: ground-truth rule, "flag" or "seed".
+        total: number of samples, for progress.
+        progress: progress(done, total) after each image.
+
+    Returns:
+        The report dict (keys in `REQUIRED_KEYS` plus roc, f1_grid, per_image, counts_default, ...).
+    """
+    k_default, theta_default = (
+        _default_setting(detector)
+        if default is None
+        else (check_kernel(default[0]), check_threshold(default[1]))
+    )
+    requested_k = tuple(sorted({check_kernel(k) for k in kernels}))
+    requested_t = tuple(sorted({check_threshold(t) for t in thresholds}))
+    counter = LocalisationCounter(requested_k + (k_default,), requested_t + (theta_default,), gt=gt)
+    i_default = counter.kernels.index(k_default)
+    j_default = counter.thresholds.index(theta_default)
+    histogram = ScoreHistogram()
+    per_image: list[dict[str, Any]] = []
+    done = 0
+    for sample, scores, eval_mask in _scored_samples(detector, samples):
+        obstacle = sample.obstacle_mask
+        decision = counter.update(
+            scores,
+            eval_mask,
+            has_obstacle=bool(sample.has_obstacle),
+            box=sample.box,
+            obstacle_mask=obstacle,
+        )
+        positive = bool(decision.has_obstacle[i_default])
+        if positive and obstacle is not None:
+            histogram.update(scores, np.asarray(obstacle) != 0, eval_mask)
+        sweep = decision.sweeps[i_default]
+        found = bool(decision.found[i_default, j_default])
+        per_image.append(
+            {
+                "name": sample.name,
+                "has_obstacle": positive,
+                "found": found,
+                "correct": bool(decision.correct[i_default, j_default]),
+                "max_density": float(sweep.max_density),
+                "centroid_xy": sweep.centroid_xy[j_default].tolist() if found else None,
+            }
+        )
+        done += 1
+        if progress is not None:
+            progress(done, total if total is not None else done)
+    if done == 0:
+        raise ValueError("no images to evaluate")
+
+    grid = counter.f1_grid()
+    rows = [counter.kernels.index(k) for k in requested_k]
+    cols = [counter.thresholds.index(t) for t in requested_t]
+    sub = grid[np.ix_(rows, cols)]
+    bi, bj = np.unravel_index(int(np.argmax(sub)), sub.shape)  # first max: smallest K_d, then θ
+    counts_default: Counts = counter.counts(k_default, theta_default)
+
+    auroc = ap = fpr95 = None
+    roc = {"fpr": [], "tpr": []}
+    if histogram.n_positive and histogram.n_negative:
+        auroc, ap = pixel_auroc(histogram), average_precision(histogram)
+        fpr95 = fpr_at_tpr(histogram, 0.95)
+        roc = downsample_roc(roc_curve(histogram))
+    return {
+        "auroc": _none_if_nan(auroc),
+        "ap": _none_if_nan(ap),
+        "fpr95": _none_if_nan(fpr95),
+        "f1_best": float(sub[bi, bj]),
+        "k_best": int(requested_k[bi]),
+        "theta_best": float(requested_t[bj]),
+        "f1_default": float(f1(counts_default)),
+        "k": int(k_default),
+        "theta": float(theta_default),
+        "n": int(counter.n_images),
+        "n_pos": int(counter.n_positive[i_default]),
+        "roc": roc,
+        "f1_grid": {
+            "kernels": list(requested_k),
+            "thresholds": list(requested_t),
+            "f1": [[round(float(v), 6) for v in row] for row in sub],
+        },
+        "counts_default": counts_default.to_json(),
+        "precision_default": precision_of(counts_default),
+        "recall_default": recall_of(counts_default),
+        "gt": gt,
+        "n_pos_per_kernel": {
+            str(k): int(counter.n_positive[counter.kernels.index(k)]) for k in requested_k
+        },
+        "pixels": {
+            "images": int(histogram.images),
+            "obstacle": histogram.n_positive,
+            "rail": histogram.n_negative,
+        },
+        "per_image": per_image,
+        "weights": str(getattr(detector, "name", "") or ""),
+        "data": "",
+    }
+
+
+def evaluate_folder(
+    detector: Any,
+    data_dir: str | os.PathLike,
+    *,
+    kernels: Sequence[int] = DENSITY_KERNELS,
+    thresholds: Sequence[float] = THRESHOLDS,
+    default: tuple[int, float] | None = None,
+    gt: GroundTruthMode = "flag",
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Evaluate a detector on a folder-format set (NAME.png, NAME_mask.png, NAME.txt, ...).
+
+    See `evaluate_samples` for the arguments and the report.
+    """
+    from core.data.folder import FolderDataset
+
+    dataset = FolderDataset(data_dir)
+    try:
+        total = len(dataset)
+    except TypeError:
+        total = None
+    report = evaluate_samples(
+        detector,
+        dataset,
+        kernels=kernels,
+        thresholds=thresholds,
+        default=default,
+        gt=gt,
+        total=total,
+        progress=progress,
+    )
+    report["data"] = str(data_dir)
+    return report
+
+
+def best_setting(report: dict[str, Any]) -> tuple[int, float]:
+    """(K_d, θ) maximising F1 in a report (ties: smallest K_d, then smallest θ)."""
+    return int(report["k_best"]), float(report["theta_best"])

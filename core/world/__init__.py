@@ -1,0 +1,1 @@
+"""The embedded railway world: procedural scenes with exact rail masks, obstacles and negatives."""

@@ -1,0 +1,79 @@
+import json
+
+import pytest
+
+from core.__main__ import build_parser, main
+from core.data import synth
+from core.world.obstacles import ObstacleBank
+from tests.core.data.test_synth import fake_world
+
+
+@pytest.fixture
+def world(monkeypatch):
+    monkeypatch.setattr(synth, "world_renderer", fake_world)
+    small = ObstacleBank.procedural(0, n=4, px_per_m=40)  # the default bank takes seconds
+    monkeypatch.setattr(ObstacleBank, "default", classmethod(lambda cls, seed, **kw: small))
+
+
+def test_parser_knows_the_data_commands():
+    parser = build_parser()
+    args = parser.parse_args(["data", "fishy", "--out", "x", "--n", "3", "--size", "640x360"])
+    assert args.action == "fishy" and args.n == 3 and args.size == (640, 360)
+    assert args.obstacles_per_frame == 1
+    for command in ("synth", "crops", "preview"):
+        assert parser.parse_args(["data", command, "--out", "x"]).action == command
+
+
+def test_bad_size_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["data", "synth", "--out", "x", "--size", "big"])
+    assert "1920x1080" in capsys.readouterr().err
+
+
+def test_fishy_and_crops_end_to_end(world, tmp_path, capsys):
+    out = tmp_path / "fishy"
+    rc = main(
+        [
+            "data",
+            "fishy",
+            "--out",
+            str(out),
+            "--n",
+            "2",
+            "--seed",
+            "4",
+            "--size",
+            "640x360",
+            "--workers",
+            "1",
+        ]
+    )
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["positives"] == 2 and summary["clean"] == 2
+    assert len(list(out.glob("f*_obstacle.png"))) == 2 and len(list(out.glob("c*.txt"))) == 2
+    assert json.loads((out / "stats.json").read_text())["positives"] == 2
+    rc = main(["data", "crops", "--out", str(tmp_path / "crops"), "--n", "2", "--size", "640x360"])
+    assert rc == 0 and len(list((tmp_path / "crops").glob("w*_mask.png"))) == 2
+
+
+def test_missing_railsem19_is_a_clean_error(tmp_path, capsys):
+    rc = main(["data", "crops", "--railsem19", str(tmp_path / "nope"), "--out", str(tmp_path)])
+    assert rc == 2 and "RailSem19" in capsys.readouterr().err
+
+
+def test_preview_writes_the_contact_sheet(tmp_path, monkeypatch):
+    import numpy as np
+
+    import core.world.preview as preview
+
+    seen = {}
+
+    def fake_sheet(seeds, **kwargs):
+        seen["seeds"] = list(seeds)
+        return np.zeros((18, 32, 3), np.uint8)
+
+    monkeypatch.setattr(preview, "contact_sheet", fake_sheet)
+    out = tmp_path / "sheet.png"
+    assert main(["data", "preview", "--out", str(out), "--n", "3", "--seed", "10"]) == 0
+    assert out.exists() and seen["seeds"] == [10, 11, 12]

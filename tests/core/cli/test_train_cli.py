@@ -1,0 +1,102 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from core.__main__ import main
+from core.io.weights import load_weights
+from core.train.data import FramePool, PatchPools
+
+torch.set_num_threads(1)
+
+TINY = [
+    "train.steps=4",
+    "train.batch_size=2",
+    "train.log_every=2",
+    "train.checkpoint_every=2",
+    "train.precision=float32",
+    "sampling.sub_crop=32",
+]
+
+
+def fake_pools(config, **kwargs):
+    rng = np.random.default_rng(0)
+    images = np.full((3, 64, 64, 3), 80, np.uint8)
+    images[:, :, ::4] = 220
+    masks = np.zeros((3, 64, 64), np.uint8)
+    masks[:, :, 16:48] = 1
+    negatives = rng.integers(0, 256, (3, 64, 64, 3), dtype=np.uint8)
+    return PatchPools(images, masks, negatives, {"positives": "fake"})
+
+
+def fake_frames(config, working_size, *, validation=False, **kwargs):
+    images = np.full((2, 36, 64, 3), 50, np.uint8)
+    masks = np.zeros((2, 36, 64), np.uint8)
+    masks[:, 18:, 20:44] = 1
+    images[masks.astype(bool)] = 200
+    return FramePool(images, masks, images[:, :32, :32].copy(), {"frames": "fake"})
+
+
+@pytest.fixture
+def no_generation(monkeypatch):
+    monkeypatch.setattr("core.train.data.prepare_patch_pools", fake_pools)
+    monkeypatch.setattr("core.train.data.prepare_frame_pool", fake_frames)
+
+
+def test_train_patchclass_writes_weights_card_and_run(tmp_path, no_generation, capsys):
+    out = tmp_path / "tiny.safetensors"
+    run_dir = tmp_path / "run"
+    args = ["train", "weights_recipes/local_rf21.toml", *TINY, "--out", str(out)]
+    args += ["--run-dir", str(run_dir), "--no-eval", "--quiet"]
+    args += ["--progress", str(tmp_path / "progress.jsonl")]
+    assert main(args) == 0
+    loaded = load_weights(out)
+    card = loaded.card
+    assert card["model"] == "patchclass_k21" and card["receptive_field"] == 21
+    assert card["resolved_config"]["train"]["steps"] == 4
+    assert card["overrides"] == TINY
+    assert card["recipe"] == "weights_recipes/local_rf21.toml"
+    assert card["num_params"] == 93_378 and card["seed"] == 0
+    assert card["train_time_s"] >= 0 and "loss" in card["train_final"]
+    assert (run_dir / "metrics.jsonl").read_text().count("\n") == 2
+    events = [json.loads(line) for line in (tmp_path / "progress.jsonl").read_text().splitlines()]
+    assert any(e.get("step") == 4 for e in events)
+    assert '"train_time_s"' in capsys.readouterr().out
+
+
+def test_train_railmask_reports_iou(tmp_path, no_generation):
+    out = tmp_path / "mask.safetensors"
+    args = ["train", "weights_recipes/railmask.toml", "train.steps=2", "train.batch_size=2"]
+    args += ["train.precision=float32", "model.overrides.working_size=64"]
+    args += ["--out", str(out), "--run-dir", str(tmp_path / "run"), "--quiet"]
+    assert main(args) == 0
+    card = load_weights(out).card
+    assert card["model"] == "railmask_unet" and card["model_config"]["working_size"] == 64
+    iou = card["metrics"]["synthetic_val"]
+    assert 0.0 <= iou["iou"] <= 1.0 and iou["n"] == 2
+
+
+def test_bad_override_is_a_clear_error(tmp_path, capsys):
+    assert main(["train", "weights_recipes/local_rf21.toml", "train.lrr=1"]) == 2
+    assert "unknown key 'lrr'" in capsys.readouterr().err
+
+
+def test_railmask_command_writes_a_binary_mask(tmp_path, monkeypatch):
+    from core.io.images import read_label, write_png
+    from core.io.weights import save_weights
+    from core.models import create_model
+
+    torch.manual_seed(0)
+    weights = save_weights(
+        create_model("railmask_unet", working_size=64), {}, tmp_path / "rm.safetensors"
+    )
+    image = np.random.default_rng(0).integers(0, 256, (45, 80, 3), dtype=np.uint8)
+    write_png(tmp_path / "frame.png", image)
+    out = tmp_path / "frame_mask.png"
+    args = ["railmask", str(tmp_path / "frame.png"), "--out", str(out), "--weights", str(weights)]
+    assert main([*args, "--visualize", "--threshold", "0.3"]) == 0
+    mask = read_label(out)
+    assert mask.shape == (45, 80) and set(np.unique(mask)) <= {0, 1}
+    preview = read_label(tmp_path / "frame_mask_vis.png")
+    assert np.array_equal(preview, mask * 255)

@@ -1,0 +1,147 @@
+import numpy as np
+import pytest
+
+from core.data.folder import Sample, write_sample
+from core.evaluate import (
+    REQUIRED_KEYS,
+    PrecomputedScores,
+    best_setting,
+    evaluate_folder,
+    evaluate_samples,
+)
+from core.io.images import write_npy
+
+SIZE = 48
+
+
+def make_samples(n_pos=3, n_neg=3):
+    rail = np.zeros((SIZE, SIZE), np.uint8)
+    rail[:, 12:36] = 1
+    samples = []
+    for i in range(n_pos):
+        obstacle = np.zeros((SIZE, SIZE), np.uint8)
+        top = 6 + 10 * i
+        obstacle[top : top + 8, 16:26] = 1
+        image = np.full((SIZE, SIZE, 3), 90, np.uint8)
+        samples.append(Sample(f"pos{i}", image, rail, obstacle, True, (16, top, 26, top + 8)))
+    for i in range(n_neg):
+        image = np.full((SIZE, SIZE, 3), 90, np.uint8)
+        samples.append(Sample(f"neg{i}", image, rail, None, False, None))
+    return samples
+
+
+class OracleScores:
+    """Scores 0.9 on the obstacle, 0.1 elsewhere, plus a stray false alarm on neg0."""
+
+    card = {"localise": {"density_kernel": 7, "threshold": 0.5}}
+    name = "oracle"
+
+    def score_sample(self, sample):
+        scores = np.full((SIZE, SIZE), 0.1, np.float32)
+        if sample.obstacle_mask is not None:
+            scores[sample.obstacle_mask == 1] = 0.9
+        if sample.name == "neg0":
+            scores[30:38, 20:28] = 0.8
+        return scores, None
+
+
+def test_report_has_the_design_keys_and_sane_values():
+    calls = []
+    report = evaluate_samples(
+        OracleScores(), make_samples(), total=6, progress=lambda d, t: calls.append((d, t))
+    )
+    for key in REQUIRED_KEYS:
+        assert key in report
+    for key in ("roc", "f1_grid", "per_image", "weights", "data"):
+        assert key in report
+    assert report["n"] == 6 and report["n_pos"] == 3
+    assert report["auroc"] == pytest.approx(1.0)
+    assert report["ap"] == pytest.approx(1.0) and report["fpr95"] == 0.0
+    assert (report["k"], report["theta"]) == (7, 0.5)  # from the card
+    # at the default the three obstacles are found in place and neg0 fires: 2*3 / (2*3 + 1)
+    assert report["f1_default"] == pytest.approx(6 / 7)
+    assert report["counts_default"] == {"tp": 3, "fp": 1, "fn": 0, "tn": 2}
+    # θ between the false alarm's 0.8 and the obstacle's 0.9 is perfect
+    assert report["f1_best"] == 1.0 and report["theta_best"] == pytest.approx(0.8)
+    assert best_setting(report) == (report["k_best"], report["theta_best"])
+    grid = report["f1_grid"]
+    assert len(grid["f1"]) == len(grid["kernels"]) == 7 and len(grid["f1"][0]) == 19
+    assert calls[-1] == (6, 6)
+    per = {p["name"]: p for p in report["per_image"]}
+    assert per["pos1"]["correct"] and per["neg0"]["found"] and not per["neg1"]["found"]
+    assert report["weights"] == "oracle"
+
+
+def test_default_outside_the_grid_is_still_evaluated():
+    report = evaluate_samples(
+        OracleScores(), make_samples(), kernels=(7,), thresholds=(0.85,), default=(5, 0.45)
+    )
+    assert (report["k"], report["theta"]) == (5, 0.45)
+    assert report["f1_grid"]["kernels"] == [7] and report["f1_grid"]["thresholds"] == [0.85]
+    assert report["f1_best"] == 1.0
+
+
+def test_no_positive_pixels_gives_null_auroc():
+    report = evaluate_samples(OracleScores(), make_samples(n_pos=0))
+    assert report["auroc"] is None and report["ap"] is None and report["n_pos"] == 0
+    assert report["f1_best"] == 0.0
+
+
+def test_seed_ground_truth_drops_small_obstacles():
+    samples = make_samples()
+    tiny = np.zeros((SIZE, SIZE), np.uint8)
+    tiny[40, 20] = 1  # one pixel: never > 30 % of a 7x7 window
+    samples.append(Sample("speck", samples[0].image, samples[0].rail_mask, tiny, True, None))
+    report = evaluate_samples(OracleScores(), samples, gt="seed", kernels=(7, 51))
+    assert report["n_pos"] == 3
+    assert report["n_pos_per_kernel"]["51"] < report["n_pos_per_kernel"]["7"]
+
+
+def test_evaluate_folder_with_precomputed_scores(tmp_path):
+    data, scores = tmp_path / "data", tmp_path / "scores"
+    oracle = OracleScores()
+    for sample in make_samples():
+        write_sample(data, sample)
+        write_npy(scores / f"{sample.name}_score.npy", oracle.score_sample(sample)[0])
+    report = evaluate_folder(PrecomputedScores(scores, oracle.card), data)
+    assert report["data"] == str(data)
+    assert report["f1_default"] == pytest.approx(6 / 7) and report["auroc"] == pytest.approx(1.0)
+
+
+def test_precomputed_scores_must_match_the_image(tmp_path):
+    sample = make_samples(1, 0)[0]
+    write_npy(tmp_path / "pos0_score.npy", np.zeros((5, 5), np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        PrecomputedScores(tmp_path).score_sample(sample)
+    with pytest.raises(FileNotFoundError):
+        PrecomputedScores(tmp_path).score_sample(make_samples(0, 1)[0])
+
+
+def test_network_detector_batches_crops_with_the_same_report():
+    import torch
+
+    from core.detect.pipeline import LocalDetector
+
+    class RedIsAnomaly(torch.nn.Module):
+        def forward(self, x):
+            p = (x[:, 0] * 0.229 + 0.485).clamp(1e-6, 1 - 1e-6)  # un-normalised red in [0, 1]
+            return torch.stack([torch.log(p), torch.log1p(-p)], dim=1)
+
+    class OneAtATime:
+        """Only `score`, so evaluate cannot batch."""
+
+        def __init__(self, detector):
+            self.detector, self.card, self.name = detector, detector.card, detector.name
+
+        def score(self, image, rail_mask):
+            return self.detector.score(image, rail_mask)
+
+    card = {"name": "red", "localise": {"density_kernel": 7, "threshold": 0.5}}
+    samples = make_samples()
+    for sample in samples:
+        if sample.obstacle_mask is not None:
+            sample.image[sample.obstacle_mask == 1, 0] = 250
+    batched = evaluate_samples(LocalDetector(RedIsAnomaly().eval(), card), samples)
+    single = evaluate_samples(OneAtATime(LocalDetector(RedIsAnomaly().eval(), card)), samples)
+    assert batched["auroc"] == single["auroc"] == pytest.approx(1.0)
+    assert batched["f1_grid"] == single["f1_grid"]
