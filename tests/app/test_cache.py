@@ -1,0 +1,42 @@
+"""ui.cache outside a page: shared models, and fresh ones when the weights file changes."""
+
+from __future__ import annotations
+
+import torch
+from stubs import write_stub_weights
+
+from ui import cache
+
+
+def test_detector_is_shared_until_the_weights_change(app_env, monkeypatch, tmp_path):
+    import core.io.weights
+
+    monkeypatch.setattr(core.io.weights, "WEIGHTS_DIR", write_stub_weights(tmp_path / "w"))
+    first = cache.detector("local_rf21")
+    assert cache.detector("local_rf21") is first  # one object per process, for every session
+    torch.manual_seed(123)  # retrain (here: re-initialise) and ship under the same name
+    from core.io.weights import save_weights
+    from core.models import create_model
+
+    save_weights(
+        create_model("patchclass_k21"),
+        {"model": "patchclass_k21"},
+        tmp_path / "w" / "local_rf21.safetensors",
+    )
+    cache.weight_card.clear()  # what the card cache's 60 s ttl does on its own
+    second = cache.detector("local_rf21")
+    assert second is not first
+    assert second.card["sha256"] != first.card["sha256"]
+
+
+def test_score_is_cached_per_weights_version(app_env):
+    import numpy as np
+
+    image = np.full((32, 32, 3), 120, np.uint8)
+    mask = np.ones((32, 32), np.uint8)
+    first = cache.score("local_rf21", image, mask)
+    again = cache.score("local_rf21", image, mask)
+    assert first.anomaly_map.shape == (32, 32)
+    assert np.array_equal(first.anomaly_map, again.anomaly_map)
+    other = cache.score("local_rf13", image, mask)
+    assert not np.array_equal(first.anomaly_map, other.anomaly_map)

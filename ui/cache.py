@@ -1,0 +1,438 @@
+"""Every Streamlit cache of the app, each around one core call (plus thin keying wrappers).
+
+Models are `st.cache_resource` (one object per process, shared by all sessions, never mutated: K and
+theta are passed per call). Per-input results are `st.cache_data` with bounded `max_entries`
+(copies per session, so a user cannot change another's arrays). Core is imported inside the
+functions so the app starts, and says what is missing, while parts of core are still absent.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import streamlit as st
+
+if TYPE_CHECKING:
+    from core.detect.localise import Localisation
+    from core.detect.pipeline import LocalDetector, ScoreResult
+    from core.teach import PipelineStep
+
+# Shown images are shrunk to this width: the browser displays at most ~1000 px per panel, and a
+# full-resolution 1920x1080 PNG per panel would make every slider move ship megabytes.
+DISPLAY_WIDTH_PX = 960
+PANEL_WIDTH_PX = 480
+MASK_COLOUR = (0, 140, 255)
+
+
+@dataclass(frozen=True, slots=True)
+class SampleSpec:
+    """A demo image generated from the embedded railway world.
+
+    Attributes:
+        label: what the picker's caption says.
+        seed: world seed (the same seed gives the same image).
+        with_obstacle: paste an obstacle on the track.
+        is_crop: a 224 px track crop as in the paper's FishyRails (an obstacle crop, or its clean
+            twin: the same window rendered without it) instead of a 1920x1080 frame.
+    """
+
+    label: str
+    seed: int
+    with_obstacle: bool
+    is_crop: bool
+
+
+SAMPLES: dict[str, SampleSpec] = {
+    # The ids are the values of the ?sample= URL parameter, so they are short and readable.
+    "crop-1-obstacle": SampleSpec("224 px track crop with an obstacle", 11, True, True),
+    "crop-1-clear": SampleSpec("the same crop without the obstacle", 11, False, True),
+    "crop-2-obstacle": SampleSpec("224 px track crop with an obstacle", 12, True, True),
+    "crop-2-clear": SampleSpec("the same crop without the obstacle", 12, False, True),
+    "frame-1-obstacle": SampleSpec("1920x1080 frame with an obstacle", 21, True, False),
+    "frame-2-clear": SampleSpec("1920x1080 frame, clear track", 22, False, False),
+    "frame-3-obstacle": SampleSpec("1920x1080 frame with an obstacle", 23, True, False),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Picture:
+    """The image a page works on.
+
+    Attributes:
+        name: file or sample name, for captions and download names.
+        key: identity of the content (sample id or upload digest), for resetting edits.
+        image: (H, W, 3) uint8 RGB.
+        exact_mask: (H, W) uint8 {0, 1} from the world for samples, else None.
+        obstacle_box: (l, t, r, b) exclusive of the pasted obstacle for samples, else None.
+    """
+
+    name: str
+    key: str
+    image: np.ndarray
+    exact_mask: np.ndarray | None = None
+    obstacle_box: tuple[int, int, int, int] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class DetectionViews:
+    """Everything the Detect page shows for one (image, mask, weights, K, theta, opacity).
+
+    Attributes:
+        localisation: the core result (density, regions, ...).
+        steps: the Figure 3 panels, shrunk to `PANEL_WIDTH_PX`.
+        overlay: (h, w, 3) uint8 detections over the image, shrunk to `DISPLAY_WIDTH_PX`.
+        detections_json: the detections and the settings that produced them, as JSON text.
+        regions: one dict per detected region (centroid, box, area, peak) for a table.
+    """
+
+    localisation: Localisation
+    steps: list[PipelineStep]
+    overlay: np.ndarray
+    detections_json: str
+    regions: list[dict[str, Any]]
+
+
+# ---------------------------------------------------------------------------------------------
+# Weights and models
+
+
+@st.cache_data(ttl=60, show_spinner=False)
+def local_weight_names() -> list[str]:
+    """Shipped local-detector weights (cards with a receptive field), sorted by K_p."""
+    from core.io.weights import list_weights, load_card
+
+    names = []
+    for name in list_weights():
+        try:
+            card = load_card(name)
+        except (FileNotFoundError, ValueError):
+            continue  # a broken card must not take the picker down; loading it says why
+        if card.get("receptive_field"):
+            names.append((int(card["receptive_field"]), name))
+    return [name for _, name in sorted(names)]
+
+
+@st.cache_data(ttl=60, show_spinner=False)
+def weight_card(name: str) -> dict[str, Any]:
+    """The JSON card of shipped weights `name`."""
+    from core.io.weights import load_card
+
+    return load_card(name)
+
+
+def weights_version(name: str) -> str:
+    """The sha256 on the weights' card: part of every cache key that depends on the weights.
+
+    Retrained weights under the same name then get fresh models and maps (within the card
+    cache's 60 s) instead of stale ones, without restarting the server.
+    """
+    return str(weight_card(name).get("sha256", ""))
+
+
+def detector(name: str) -> LocalDetector:
+    """The process-wide `LocalDetector` for weights `name`; shared by all sessions, never mutate."""
+    return _detector(name, weights_version(name))
+
+
+@st.cache_resource(show_spinner="Loading the detector...", max_entries=8)
+def _detector(name: str, version: str) -> LocalDetector:
+    import torch
+
+    from core.detect.pipeline import LocalDetector
+
+    # Several sessions share a few cores; one intra-op thread pool per process is plenty.
+    torch.set_num_threads(max(1, min(4, torch.get_num_threads())))
+    return LocalDetector.from_weights(name)
+
+
+# ---------------------------------------------------------------------------------------------
+# Inputs
+
+
+@st.cache_data(max_entries=8, show_spinner="Rendering a crop of the embedded world...")
+def _fishy_pair(seed: int) -> dict[bool, tuple]:
+    """One FishyRails-style crop of the world with an obstacle and its clean twin, by `seed`."""
+    import tempfile
+
+    from core.data.folder import FolderDataset
+    from core.data.synth import write_fishy
+
+    with tempfile.TemporaryDirectory(prefix="railsight-sample-") as folder:
+        write_fishy(folder, 1, seed)
+        pair = {}
+        for sample in FolderDataset(folder):
+            # write_fishy names the obstacle crop f..., its clean twin c... (see core.data.synth).
+            pair[sample.name.startswith("f")] = (sample.image, sample.rail_mask, sample.box)
+    return pair
+
+
+@st.cache_data(max_entries=8, show_spinner="Rendering a frame of the embedded world...")
+def _demo_frame(seed: int, with_obstacle: bool) -> tuple:
+    from core.data.synth import make_demo_frame
+
+    frame = make_demo_frame(seed, with_obstacle=with_obstacle)
+    return frame.image, frame.rail_mask, frame.obstacle_box
+
+
+def sample(sample_id: str) -> Picture:
+    """Sample `sample_id` (a key of `SAMPLES`), rendered by the embedded world on first use."""
+    spec = SAMPLES[sample_id]
+    if spec.is_crop:
+        pair = _fishy_pair(spec.seed)
+        if spec.with_obstacle not in pair:
+            raise ValueError(
+                f"the world gave no {'obstacle' if spec.with_obstacle else 'clean'} "
+                f"crop for seed {spec.seed}"
+            )
+        image, mask, box = pair[spec.with_obstacle]
+    else:
+        image, mask, box = _demo_frame(spec.seed, spec.with_obstacle)
+    return Picture(sample_id, sample_id, image, mask, box)
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def decode_image(data: bytes, name: str) -> Picture:
+    """Decode uploaded bytes into a `Picture`.
+
+    Raises:
+        ImageError: not a readable image, or too large.
+    """
+    import hashlib
+
+    from core.io.images import read_image
+
+    image = read_image(data)
+    return Picture(name, "upload-" + hashlib.sha256(data).hexdigest()[:16], image)
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def decode_mask(data: bytes, shape: tuple[int, int]) -> np.ndarray:
+    """Decode an uploaded rail mask of exactly `shape` (H, W).
+
+    Raises:
+        ImageError: unreadable, or of another size.
+    """
+    from core.io.images import read_mask
+
+    return read_mask(data, expected_shape=shape)
+
+
+@st.cache_data(max_entries=8, show_spinner="Proposing a rail mask...")
+def propose_mask(image: np.ndarray) -> np.ndarray:
+    """The rail-mask network's proposal for `image`: (H, W) uint8 {0, 1}."""
+    from core.detect.railmask import propose_rail_mask
+
+    return propose_rail_mask(image)
+
+
+# ---------------------------------------------------------------------------------------------
+# Scoring and localisation
+
+
+def score(weights: str, image: np.ndarray, rail_mask: np.ndarray) -> ScoreResult:
+    """Score `image` inside `rail_mask` with the local detector `weights`, with a progress bar.
+
+    Args:
+        weights: shipped weights name.
+        image: (H, W, 3) uint8; crops (<= 512 px) are scored whole, frames along the track.
+        rail_mask: (H, W) uint8 {0, 1}, the rail mask E.
+
+    Returns:
+        The core `ScoreResult` (anomaly map s, coverage, mask used).
+    """
+    return _score(weights, weights_version(weights), image, rail_mask)
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def _score(weights: str, version: str, image: np.ndarray, rail_mask: np.ndarray) -> ScoreResult:
+    # The bar is created inside the cached function on purpose: Streamlit replays what a cached
+    # function drew, and a bar owned by the caller could not be replayed.
+    holder = st.empty()
+    bar = holder.progress(0.0, text="Scoring the track...")
+
+    def progress(done: int, total: int) -> None:
+        bar.progress(min(1.0, done / max(total, 1)), text=f"Scoring crop {done} of {total}")
+
+    result = detector(weights).score(image, rail_mask, progress=progress)
+    holder.empty()
+    return result
+
+
+def detection_views(
+    weights: str,
+    image: np.ndarray,
+    rail_mask: np.ndarray,
+    density_kernel: int,
+    threshold: float,
+    opacity: float,
+) -> DetectionViews:
+    """Localise on the cached anomaly map and build every view of the Detect page.
+
+    The large downloads (full-resolution overlay, anomaly map) are not built here but when a
+    download is clicked (`ui.widgets.detection_downloads`), so cached entries stay small.
+
+    Args:
+        weights: shipped weights name.
+        image: (H, W, 3) uint8.
+        rail_mask: (H, W) uint8 {0, 1}.
+        density_kernel: K, odd, px.
+        threshold: theta in [0, 1).
+        opacity: tint of the detection overlay in [0, 1].
+    """
+    version = weights_version(weights)
+    return _detection_views(weights, version, image, rail_mask, density_kernel, threshold, opacity)
+
+
+# Each entry holds full-resolution density maps (16 MB for a 1920x1080 frame): keep few.
+@st.cache_data(max_entries=8, show_spinner=False)
+def _detection_views(
+    weights: str,
+    version: str,
+    image: np.ndarray,
+    rail_mask: np.ndarray,
+    density_kernel: int,
+    threshold: float,
+    opacity: float,
+) -> DetectionViews:
+    from core.detect.localise import localise
+    from core.teach import pipeline_steps, shrink_to_width
+
+    scored = score(weights, image, rail_mask)
+    found = localise(scored.anomaly_map, scored.rail_mask, density_kernel, threshold)
+    steps = pipeline_steps(
+        image,
+        scored.anomaly_map,
+        scored.rail_mask,
+        found,
+        density_kernel=density_kernel,
+        threshold=threshold,
+        coverage=scored.coverage,
+        opacity=opacity,
+    )
+    overlay = steps[-1].image
+    shown = [
+        type(step)(step.title, step.explanation, shrink_to_width(step.image, PANEL_WIDTH_PX))
+        for step in steps
+    ]
+    report = {
+        "weights": weights,
+        "image_size": [int(image.shape[1]), int(image.shape[0])],
+        "mask_source": scored.mask_source,
+        "density_kernel": density_kernel,
+        "threshold": threshold,
+        **found.to_json(),
+    }
+    regions = [
+        {
+            "centroid x": r.centroid_xy[0],
+            "centroid y": r.centroid_xy[1],
+            "box (l, t, r, b)": str(tuple(r.box)),
+            "area px": r.area_px,
+            "peak density": round(r.peak, 3),
+        }
+        for r in found.regions
+    ]
+    return DetectionViews(
+        localisation=found,
+        steps=shown,
+        overlay=shrink_to_width(overlay, DISPLAY_WIDTH_PX),
+        detections_json=json.dumps(report, indent=2),
+        regions=regions,
+    )
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def mask_canvas_background(
+    image: np.ndarray, rail_mask: np.ndarray, size: tuple[int, int], opacity: float
+) -> np.ndarray:
+    """The image with the rail mask tinted on it, resized to the canvas `size` (w, h)."""
+    from core import viz
+    from core.mask_edit import resize_for_canvas
+
+    # Blue, not green: green is the colour of pending "add" strokes drawn on top of it.
+    tinted = viz.mask_overlay(image, rail_mask, opacity=opacity, colour=MASK_COLOUR)
+    return resize_for_canvas(tinted, size)
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def mask_png(rail_mask: np.ndarray) -> bytes:
+    """The rail mask as a 0/255 PNG (what the mask upload accepts back)."""
+    from core.io.images import encode_png
+
+    return encode_png((rail_mask > 0).astype(np.uint8) * 255)
+
+
+# ---------------------------------------------------------------------------------------------
+# Teach page
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def receptive_field_view(
+    image: np.ndarray, xy: tuple[int, int], receptive_fields: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The image with one square per K_p around `xy`, and the sheet of the patches there.
+
+    Returns:
+        The marked image (shrunk to `DISPLAY_WIDTH_PX`) and `core.teach.patch_sheet`'s image.
+    """
+    from core.teach import draw_receptive_fields, patch_sheet, shrink_to_width
+
+    marked = shrink_to_width(draw_receptive_fields(image, xy, receptive_fields), DISPLAY_WIDTH_PX)
+    return marked, patch_sheet(image, xy, receptive_fields)
+
+
+def maps_by_receptive_field(
+    weights_names: tuple[str, ...], image: np.ndarray, rail_mask: np.ndarray
+) -> np.ndarray:
+    """The anomaly maps of several local detectors side by side on one image (H', W', 3) uint8."""
+    versions = tuple(weights_version(name) for name in weights_names)
+    return _maps_by_receptive_field(weights_names, versions, image, rail_mask)
+
+
+@st.cache_data(max_entries=8, show_spinner="Scoring with every receptive field...")
+def _maps_by_receptive_field(
+    weights_names: tuple[str, ...],
+    versions: tuple[str, ...],
+    image: np.ndarray,
+    rail_mask: np.ndarray,
+) -> np.ndarray:
+    from core import viz
+    from core.teach import shrink_to_width, side_by_side
+
+    tiles, captions = [], []
+    tile_width = max(160, min(PANEL_WIDTH_PX, 1400 // max(1, len(weights_names))))
+    for name in weights_names:
+        scored = score(name, image, rail_mask)
+        visual = viz.anomaly_visual(scored.anomaly_map, scored.rail_mask, scored.coverage)
+        tiles.append(shrink_to_width(visual, tile_width))
+        captions.append(f"K_p = {detector(name).receptive_field} px")
+    return side_by_side(tiles, captions)
+
+
+def teach_steps(
+    weights: str, image: np.ndarray, rail_mask: np.ndarray, density_kernel: int, threshold: float
+) -> list[PipelineStep]:
+    """The pipeline panels for the Teach page (display size)."""
+    return detection_views(weights, image, rail_mask, density_kernel, threshold, 0.5).steps
+
+
+# ---------------------------------------------------------------------------------------------
+# Evaluate page
+
+
+@st.cache_data(max_entries=64, show_spinner=False)
+def dataset_image(path: str) -> np.ndarray:
+    """Read one dataset image for display (shrunk to a panel)."""
+    from core.io.images import read_image
+    from core.teach import shrink_to_width
+
+    return shrink_to_width(read_image(path), PANEL_WIDTH_PX)
+
+
+def clear_all() -> None:
+    """Empty every cache (tests call this between app runs)."""
+    st.cache_data.clear()
+    st.cache_resource.clear()
