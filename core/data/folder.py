@@ -119,7 +119,9 @@ class FolderDataset:
     ) -> None:
         from core.io.images import ImageError, list_images
 
-        self.root = Path(root)
+        # Absolute from here on: resolve_under() joins relative paths onto the root, so a root
+        # given relative to the working directory would otherwise be joined twice.
+        self.root = Path(root).resolve()
         self.require_mask = require_mask
         self.require_labels = require_labels
         self.paths = list_images(self.root, exclude_suffixes=(MASK_SUFFIX, OBSTACLE_SUFFIX))

@@ -125,7 +125,15 @@ def read_label(source: str | os.PathLike | bytes | io.BytesIO) -> np.ndarray:
     return np.ascontiguousarray(arr.astype(np.uint8))
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write bytes atomically (temp file beside the target, fsync, rename). Returns the path."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     # Write beside the target and rename: a crash leaves the old file or the new one, never half.
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -134,10 +142,13 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        # mkstemp creates 0600 files; give the result the permissions a plain open() would.
+        os.chmod(tmp, 0o666 & ~_current_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    return path
 
 
 def encode_png(array: np.ndarray) -> bytes:
@@ -152,7 +163,7 @@ def encode_png(array: np.ndarray) -> bytes:
 def write_png(path: str | os.PathLike, array: np.ndarray) -> Path:
     """Write a uint8 image or mask as PNG atomically (temp file + rename). Returns the path."""
     path = Path(path)
-    _atomic_write_bytes(path, encode_png(array))
+    write_bytes(path, encode_png(array))
     return path
 
 
@@ -161,7 +172,7 @@ def write_jpeg(path: str | os.PathLike, image: np.ndarray, quality: int = 92) ->
     path = Path(path)
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="JPEG", quality=int(quality))
-    _atomic_write_bytes(path, buf.getvalue())
+    write_bytes(path, buf.getvalue())
     return path
 
 
@@ -170,20 +181,21 @@ def write_npy(path: str | os.PathLike, array: np.ndarray) -> Path:
     path = Path(path)
     buf = io.BytesIO()
     np.save(buf, array, allow_pickle=False)
-    _atomic_write_bytes(path, buf.getvalue())
+    write_bytes(path, buf.getvalue())
     return path
 
 
 def write_text(path: str | os.PathLike, text: str) -> Path:
     """Write UTF-8 text atomically. Returns the path."""
     path = Path(path)
-    _atomic_write_bytes(path, text.encode("utf-8"))
+    write_bytes(path, text.encode("utf-8"))
     return path
 
 
 def list_images(folder: str | os.PathLike, exclude_suffixes: tuple[str, ...] = ()) -> list[Path]:
-    """Image files directly inside `folder`, sorted by name, skipping names ending in any of
-    `exclude_suffixes` (e.g. ``("_mask.png", "_obstacle.png")``).
+    """List the image files directly inside `folder`, sorted by name.
+
+    Names ending in any of `exclude_suffixes` (e.g. ``("_mask.png", "_obstacle.png")``) are skipped.
 
     Raises:
         ImageError: `folder` does not exist or is not a folder.

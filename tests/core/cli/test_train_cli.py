@@ -100,3 +100,17 @@ def test_railmask_command_writes_a_binary_mask(tmp_path, monkeypatch):
     assert mask.shape == (45, 80) and set(np.unique(mask)) <= {0, 1}
     preview = read_label(tmp_path / "frame_mask_vis.png")
     assert np.array_equal(preview, mask * 255)
+
+
+@pytest.mark.slow
+def test_train_with_real_generated_data(tmp_path, monkeypatch):
+    # End to end with the embedded world: tiny data, two steps, validation on 2 + 2 fishy crops.
+    monkeypatch.setattr("core.train.data.CACHE_ROOT", tmp_path / "cache")
+    out = tmp_path / "real.safetensors"
+    args = ["train", "weights_recipes/local_rf21.toml", "data.crops=4", "data.negatives=4"]
+    args += ["data.val_fishy=2", "train.steps=2", "train.batch_size=2", "--quiet"]
+    args += ["--out", str(out), "--run-dir", str(tmp_path / "run")]
+    assert main(args) == 0
+    card = load_weights(out).card
+    assert card["metrics"]["fishy_val"]["n"] == 4
+    assert set(card["localise"]) == {"density_kernel", "threshold"}

@@ -34,6 +34,14 @@ def test_round_trip(tmp_path):
     assert len(list(ds)) == 2
 
 
+def test_a_root_relative_to_the_working_directory_reads(tmp_path, monkeypatch):
+    # Regression: a relative root was joined onto itself ("set/set/a.png") by the path check.
+    write_sample(tmp_path / "set", _sample("pos"))
+    monkeypatch.chdir(tmp_path)
+    sample = FolderDataset("set")[0]
+    assert sample.name == "pos" and sample.box == (3, 2, 6, 5)
+
+
 def test_reads_0_255_masks_and_derives_labels(tmp_path):
     Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(tmp_path / "x.png")
     Image.fromarray(np.array([[0, 255, 255, 0]] * 4, np.uint8)).save(tmp_path / "x_mask.png")

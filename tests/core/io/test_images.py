@@ -73,3 +73,14 @@ def test_resolve_under_refuses_escapes(tmp_path):
         resolve_under(tmp_path / "sets", "../")
     with pytest.raises(ImageError, match="outside the data root"):
         resolve_under(tmp_path / "sets", "/etc")
+
+
+def test_atomic_writes_get_ordinary_permissions(tmp_path):
+    import os
+
+    mask = os.umask(0o022)
+    try:
+        path = write_png(tmp_path / "p.png", np.zeros((2, 2), np.uint8))
+    finally:
+        os.umask(mask)
+    assert oct(path.stat().st_mode & 0o777) == oct(0o644)

@@ -1,0 +1,484 @@
+"""TOML files -> frozen dataclasses, strictly: unknown keys and wrong types are errors.
+
+Recipes (``weights_recipes/NAME.toml``) are read with `load_recipe`, which also applies dotted
+command-line overrides (``train.lr=0.05``) converted to the field's type. `to_dict` gives the
+*resolved* config (every default filled in), which goes into the weights card so a card says
+exactly what produced it.
+
+The generic part (`from_dict`, `apply_overrides`, `to_dict`, `load_toml`) works for any tree of
+frozen dataclasses; the recipe schemas below are the ones RailSight trains from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+T = TypeVar("T")
+
+
+# --------------------------------------------------------------------------------------------
+# Generic strict conversion
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _coerce(tp: Any, value: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return value
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            raise ValueError(f"{where}: expected a table, got {value!r}")
+        return from_dict(tp, value, where)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for option in (a for a in args if a is not type(None)):
+            try:
+                return _coerce(option, value, where)
+            except ValueError as err:
+                errors.append(str(err))
+        raise ValueError(errors[0] if len(errors) == 1 else f"{where}: {value!r} fits no option")
+    if origin is Literal:
+        if value not in args:
+            raise ValueError(f"{where}: {value!r} is not one of {', '.join(map(repr, args))}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{where}: expected an array, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ValueError(f"{where}: expected {len(args)} values, got {len(value)}")
+        return tuple(
+            _coerce(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))
+        )
+    if tp is dict or origin is dict:
+        if not isinstance(value, Mapping):
+            raise ValueError(f"{where}: expected a table, got {value!r}")
+        return dict(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"{where}: unsupported config field type {_type_name(tp)}")
+
+
+def from_dict(cls: type[T], data: Mapping[str, Any], where: str = "") -> T:
+    """Build the frozen dataclass `cls` from a mapping, recursively and strictly.
+
+    Args:
+        cls: a dataclass whose fields are bool/int/float/str, Literal, tuples, dicts, optional
+            values or nested dataclasses.
+        data: parsed TOML (or JSON) for it; missing keys take the field defaults.
+        where: dotted location used in error messages.
+
+    Raises:
+        ValueError: an unknown key (the message lists the valid ones), a missing required key,
+            or a value of the wrong type.
+    """
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    prefix = f"{where}." if where else ""
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(
+            f"unknown key{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(prefix + k for k in unknown)}; valid keys"
+            f"{' in [' + where + ']' if where else ''}: {', '.join(fields)}"
+        )
+    kwargs = {name: _coerce(hints[name], value, prefix + name) for name, value in data.items()}
+    missing = [
+        name
+        for name, f in fields.items()
+        if name not in kwargs
+        and f.default is dataclasses.MISSING
+        and f.default_factory is dataclasses.MISSING
+    ]
+    if missing:
+        raise ValueError(f"missing required key(s) {', '.join(prefix + k for k in missing)}")
+    return cls(**kwargs)
+
+
+def to_dict(config: Any) -> Any:
+    """The resolved config as JSON-native data (dicts, lists, numbers, strings, booleans)."""
+    if dataclasses.is_dataclass(config) and not isinstance(config, type):
+        return {f.name: to_dict(getattr(config, f.name)) for f in dataclasses.fields(config)}
+    if isinstance(config, Mapping):
+        return {str(k): to_dict(v) for k, v in config.items()}
+    if isinstance(config, (list, tuple)):
+        return [to_dict(v) for v in config]
+    return config
+
+
+def _parse_value(text: str) -> Any:
+    # TOML literal syntax for numbers, booleans and arrays; anything unparsable is a bare string.
+    try:
+        return tomllib.loads(f"value = {text}")["value"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(cls: type, data: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Apply ``section.key=value`` overrides to parsed TOML `data` for the dataclass `cls`.
+
+    The value is read as a TOML literal (``0.05``, ``true``, ``[1, 2]``, ``"text"``) and falls back
+    to a plain string; a string-typed field keeps the raw text. Paths are checked against `cls`
+    so a typo fails with the valid names. Keys below a free-form table field (a ``dict``) are not
+    checked.
+
+    Returns:
+        A new nested dict; `data` is not modified.
+
+    Raises:
+        ValueError: malformed override or unknown key.
+    """
+    result = to_dict(dict(data))
+    for override in overrides:
+        key, sep, raw = override.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f"override {override!r} must look like section.key=value")
+        parts = key.split(".")
+        node_cls: Any = cls
+        node = result
+        for depth, part in enumerate(parts):
+            is_last = depth == len(parts) - 1
+            if node_cls is not None:
+                hints = typing.get_type_hints(node_cls)
+                if part not in hints:
+                    where = ".".join(parts[:depth]) or "the top level"
+                    raise ValueError(
+                        f"override {key!r}: unknown key {part!r} in {where}; valid keys: "
+                        f"{', '.join(f.name for f in dataclasses.fields(node_cls))}"
+                    )
+                field_type = hints[part]
+            else:
+                field_type = Any
+            if is_last:
+                value = _parse_value(raw.strip())
+                if field_type is str and not isinstance(value, str):
+                    value = raw.strip()
+                node[part] = value
+            else:
+                if not isinstance(node.get(part, {}), dict):
+                    raise ValueError(f"override {key!r}: {part!r} is not a table")
+                node = node.setdefault(part, {})
+                node_cls = field_type if dataclasses.is_dataclass(field_type) else None
+    return result
+
+
+def load_toml(path: str | os.PathLike) -> dict[str, Any]:
+    """Parse a TOML file, turning syntax errors into a ValueError that names the file."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as err:
+        raise FileNotFoundError(f"{path}: no such config file") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path}: invalid TOML ({err})") from err
+
+
+# --------------------------------------------------------------------------------------------
+# Recipe schemas
+
+
+@dataclass(frozen=True, slots=True)
+class RecipeInfo:
+    """``[recipe]``: what this recipe makes.
+
+    Attributes:
+        name: weights name; the output is ``weights_recipes/NAME.safetensors`` unless ``--out``.
+        kind: which training pipeline runs it.
+        seed: the one seed for model initialisation and every training draw.
+        description: one line for the card and the app's weights picker.
+    """
+
+    name: str
+    kind: Literal["patchclass", "railmask"]
+    seed: int = 0
+    description: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class ModelSection:
+    """``[model]``: a registry name plus optional overrides of its config fields."""
+
+    name: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class TrainConfig:
+    """``[train]``: optimisation (seed §4.3 defaults: SGD 0.1, momentum 0.9, wd 1e-4, steps).
+
+    Attributes:
+        steps: optimiser steps in total.
+        batch_size: samples per step.
+        optimizer: "sgd" (with Nesterov off, as the seed) or "adamw".
+        lr: peak learning rate.
+        momentum: SGD momentum, or AdamW's beta1.
+        weight_decay: L2 (SGD) or decoupled (AdamW) weight decay.
+        schedule: "multistep" (x gamma at each milestone), "onecycle" (linear warm-up then cosine
+            to zero) or "constant".
+        milestones: multistep boundaries as fractions of `steps` (seed: epochs 10/20/25 of 30).
+        gamma: multistep factor.
+        warmup: fraction of `steps` of linear warm-up (onecycle; also allowed for multistep).
+        checkpoint_every: steps between checkpoints in the run folder (0: only at the end).
+        threads: torch intra-op threads (the target machine has 2 cores).
+        log_every: steps between progress lines / callback calls.
+        precision: "float32", or "bfloat16" autocast for the forward pass (several times faster
+            on CPUs with AMX / AVX512-BF16; the loss and the weights stay float32).
+    """
+
+    steps: int = 1500
+    batch_size: int = 32
+    optimizer: Literal["sgd", "adamw"] = "sgd"
+    lr: float = 0.1
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    schedule: Literal["multistep", "onecycle", "constant"] = "multistep"
+    milestones: tuple[float, ...] = (0.5, 0.75, 0.9)
+    gamma: float = 0.1
+    warmup: float = 0.0
+    checkpoint_every: int = 500
+    threads: int = 2
+    log_every: int = 10
+    precision: Literal["float32", "bfloat16"] = "float32"
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError("train.steps and train.batch_size must be >= 1")
+        if not all(0.0 < m < 1.0 for m in self.milestones):
+            raise ValueError(f"train.milestones are fractions in (0, 1), got {self.milestones}")
+        if not 0.0 <= self.warmup < 1.0:
+            raise ValueError(f"train.warmup must be in [0, 1), got {self.warmup}")
+        if self.lr <= 0:
+            raise ValueError(f"train.lr must be > 0, got {self.lr}")
+
+
+@dataclass(frozen=True, slots=True)
+class AugmentConfig:
+    """``[augment]``: photometric and geometric jitter, applied alike to positives and negatives.
+
+    Applying the same jitter to both classes matters: otherwise the network could learn to spot
+    the augmentation rather than the content. Probabilities are per sample.
+
+    Attributes:
+        flip: probability of a horizontal flip.
+        colour: max relative change of brightness, contrast and saturation.
+        gamma: max |log gamma| of a gamma curve.
+        blur: probability of a Gaussian blur with sigma in [0.3, 1.5] px.
+        noise: probability of additive Gaussian noise with sigma in [1, 8] grey levels.
+        jpeg: probability of a JPEG round trip at quality 30-90.
+    """
+
+    flip: float = 0.5
+    colour: float = 0.25
+    gamma: float = 0.25
+    blur: float = 0.3
+    noise: float = 0.3
+    jpeg: float = 0.3
+
+    def __post_init__(self) -> None:
+        for name in ("flip", "blur", "noise", "jpeg"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"augment.{name} is a probability in [0, 1]")
+
+
+@dataclass(frozen=True, slots=True)
+class PatchDataConfig:
+    """``[data]`` of a PatchClass recipe: what to generate (cached by the hash of this section).
+
+    Attributes:
+        crops: obstacle-free 224 px rail crops from the embedded world (positives).
+        crops_seed: world seed for the crops.
+        crop_size: side of the written crops in px (the seed's 224).
+        negatives: 224 px non-railway images in the negative pool.
+        negatives_seed: seed for `core.world.negatives.default_negatives`.
+        negatives_folder: optional folder of extra non-railway photos ("" for none).
+        positives_folder: optional folder-format set of real rail crops added to the positives.
+        val_fishy: FishyRails validation crops for the card's metrics and default (K, θ).
+        val_seed: seed of the validation set; must differ from `crops_seed`.
+    """
+
+    crops: int = 600
+    crops_seed: int = 1000
+    crop_size: int = 224
+    negatives: int = 600
+    negatives_seed: int = 2000
+    negatives_folder: str = ""
+    positives_folder: str = ""
+    val_fishy: int = 120
+    val_seed: int = 900_000
+
+    def __post_init__(self) -> None:
+        if self.val_seed == self.crops_seed:
+            raise ValueError("data.val_seed must differ from data.crops_seed (held-out validation)")
+        if self.crops < 1 or self.negatives < 1:
+            raise ValueError("data.crops and data.negatives must be >= 1")
+
+
+@dataclass(frozen=True, slots=True)
+class PatchSamplingConfig:
+    """``[sampling]``: how a PatchClass training sample is drawn (seed §4.1, plus our additions).
+
+    Attributes:
+        sub_crop: side in px of the training sub-crop; K_p <= 51, so 96-128 px sees plenty of
+            context at a fraction of a 224 crop's cost.
+        scale_jitter: max relative zoom in or out of the sub-crop.
+        negative_fraction: probability that a sample is a negative (seed: 0.5): a non-railway
+            image labelled 0 inside the rail mask of a paired crop.
+        negative_zoom: max zoom of negatives (seed: 224 / 112 = 2).
+        pasted_fraction: probability that a positive gets negative cut-outs pasted inside it,
+            labelled 0; teaches the boundary between rail and foreign objects.
+        pasted_max: max number of cut-outs per pasted positive.
+        pasted_size: (min, max) cut-out side as a fraction of `sub_crop`.
+    """
+
+    sub_crop: int = 112
+    scale_jitter: float = 0.15
+    negative_fraction: float = 0.5
+    negative_zoom: float = 2.0
+    pasted_fraction: float = 0.0
+    pasted_max: int = 3
+    pasted_size: tuple[float, float] = (0.1, 0.4)
+
+    def __post_init__(self) -> None:
+        if self.sub_crop < 16 or self.sub_crop % 4:
+            raise ValueError(
+                f"sampling.sub_crop must be a multiple of 4, >= 16, got {self.sub_crop}"
+            )
+        if not 0.0 <= self.negative_fraction <= 1.0 or not 0.0 <= self.pasted_fraction <= 1.0:
+            raise ValueError("sampling.negative_fraction and pasted_fraction are in [0, 1]")
+        if not 0.0 <= self.scale_jitter < 0.5:
+            raise ValueError("sampling.scale_jitter must be in [0, 0.5)")
+        lo, hi = self.pasted_size
+        if not 0.0 < lo <= hi <= 1.0:
+            raise ValueError("sampling.pasted_size must satisfy 0 < min <= max <= 1")
+
+
+@dataclass(frozen=True, slots=True)
+class LocalEvalConfig:
+    """``[eval]`` of a PatchClass recipe: the (K, θ) grid searched on the validation set."""
+
+    kernels: tuple[int, ...] = (7, 11, 15, 21, 29, 35, 51)
+    thresholds: tuple[float, ...] = tuple(round(0.05 * i, 2) for i in range(1, 20))
+
+
+@dataclass(frozen=True, slots=True)
+class PatchClassRecipe:
+    """A complete PatchClass training recipe (``kind = "patchclass"``)."""
+
+    recipe: RecipeInfo
+    model: ModelSection
+    data: PatchDataConfig = PatchDataConfig()
+    sampling: PatchSamplingConfig = PatchSamplingConfig()
+    augment: AugmentConfig = AugmentConfig()
+    train: TrainConfig = TrainConfig()
+    eval: LocalEvalConfig = LocalEvalConfig()
+
+
+@dataclass(frozen=True, slots=True)
+class RailMaskDataConfig:
+    """``[data]`` of a rail-mask recipe: full frames rendered at the working resolution.
+
+    Attributes:
+        frames: training frames.
+        frames_seed: first world seed of the training frames.
+        trackless_fraction: frames without any track (target all zeros).
+        obstacle_fraction: frames with negative cut-outs pasted on the track and still labelled
+            rail, so the proposer's mask covers obstacles standing on the track.
+        zoom: max zoom into a frame (a random window of 1/zoom of the frame's side).
+        val_frames: held-out frames for the card's IoU.
+        val_seed: first world seed of the validation frames; disjoint from training.
+        negatives_seed: seed of the negative source used for pasted cut-outs.
+    """
+
+    frames: int = 800
+    frames_seed: int = 500_000
+    trackless_fraction: float = 0.1
+    obstacle_fraction: float = 0.3
+    zoom: float = 1.6
+    val_frames: int = 60
+    val_seed: int = 800_000
+    negatives_seed: int = 2000
+
+    def __post_init__(self) -> None:
+        if self.frames < 1:
+            raise ValueError("data.frames must be >= 1")
+        if abs(self.val_seed - self.frames_seed) < self.frames:
+            raise ValueError("data.val_seed range overlaps the training frames")
+        if self.zoom < 1.0:
+            raise ValueError("data.zoom must be >= 1")
+
+
+@dataclass(frozen=True, slots=True)
+class RailMaskRecipe:
+    """A complete rail-mask training recipe (``kind = "railmask"``)."""
+
+    recipe: RecipeInfo
+    model: ModelSection
+    data: RailMaskDataConfig = RailMaskDataConfig()
+    augment: AugmentConfig = AugmentConfig()
+    train: TrainConfig = TrainConfig()
+
+
+Recipe = PatchClassRecipe | RailMaskRecipe
+RECIPE_KINDS: dict[str, type] = {"patchclass": PatchClassRecipe, "railmask": RailMaskRecipe}
+
+
+def parse_recipe(data: Mapping[str, Any], overrides: Sequence[str] = ()) -> Recipe:
+    """Build a recipe from parsed TOML, choosing the schema by ``recipe.kind``.
+
+    Raises:
+        ValueError: no or unknown kind, unknown keys, bad values, bad overrides.
+    """
+    info = data.get("recipe")
+    kind = None
+    if isinstance(info, Mapping):
+        kind = info.get("kind")
+    # A kind override must take effect before the schema is chosen.
+    for override in overrides:
+        key, _, raw = override.partition("=")
+        if key.strip() == "recipe.kind":
+            kind = raw.strip().strip('"')
+    if kind not in RECIPE_KINDS:
+        raise ValueError(
+            f"recipe.kind must be one of {', '.join(map(repr, RECIPE_KINDS))}, got {kind!r}"
+        )
+    cls = RECIPE_KINDS[kind]
+    return from_dict(cls, apply_overrides(cls, data, overrides))
+
+
+def load_recipe(path: str | os.PathLike, overrides: Sequence[str] = ()) -> Recipe:
+    """Read ``weights_recipes/NAME.toml`` strictly, with dotted overrides applied."""
+    try:
+        return parse_recipe(load_toml(path), overrides)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from err

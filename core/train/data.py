@@ -1,0 +1,596 @@
+"""Training batches for PatchClass and the rail-mask proposer, and the data cache behind them.
+
+PatchClass samples follow the seed (spec §4.1), with augmentation added:
+- a *positive* is a sub-crop of an obstacle-free rail crop; target 1, loss only inside its rail
+  mask;
+- a *negative* is a sub-crop of a non-railway image; target 0 inside the rail mask of a paired
+  rail crop (the network must call such content "not railway" exactly where rails would be);
+- optionally a *pasted* positive: cut-outs of negatives pasted inside a positive, labelled 0 there,
+  which teaches the boundary between track and a foreign object within one patch.
+
+Generated data (rail crops, the negative pool, rendered frames) is cached under
+``.cache/railsight/<hash>/`` in the repository root; the hash covers the data config and the
+source of the generators, so a rerun of a recipe reuses it and a changed generator does not.
+
+Every random draw for step i comes from ``np.random.default_rng([seed, i])``: one generator per
+step from a seed sequence, so any step's batch can be rebuilt alone (this is what makes resume
+exact) while streams of different steps stay independent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from core.config import AugmentConfig, PatchDataConfig, PatchSamplingConfig, RailMaskDataConfig
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+CACHE_ROOT = REPO_ROOT / ".cache" / "railsight"
+# Bump when the cached layout or the way this module builds it changes.
+CACHE_VERSION = 1
+# Source files whose changes invalidate cached generated data.
+_GENERATOR_SOURCES = ("core/data", "core/world", "core/geometry")
+
+Progress = Callable[[dict[str, Any]], None]
+
+
+@dataclass(frozen=True)
+class SegmentationBatch:
+    """One training batch.
+
+    Attributes:
+        images: (B, H, W, 3) uint8 RGB tensor.
+        target: (B, H, W) uint8 tensor, 1 = railway / rail, 0 = not.
+        loss_mask: (B, H, W) bool tensor, pixels that count in the loss.
+    """
+
+    images: torch.Tensor
+    target: torch.Tensor
+    loss_mask: torch.Tensor
+
+
+def step_rng(seed: int, step: int) -> np.random.Generator:
+    """The generator for every draw of training step `step` (see the module docstring)."""
+    return np.random.default_rng([seed, step])
+
+
+# --------------------------------------------------------------------------------------------
+# Cache
+
+
+def generator_fingerprint() -> str:
+    """sha256 over the generator sources (data, world, geometry); '' parts that do not exist."""
+    digest = hashlib.sha256()
+    for folder in _GENERATOR_SOURCES:
+        for path in sorted((REPO_ROOT / folder).rglob("*.py")):
+            digest.update(str(path.relative_to(REPO_ROOT)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def cache_dir(kind: str, description: dict[str, Any], root: Path | None = None) -> Path:
+    """``<root>/<kind>-<hash>`` for a data description (default root ``.cache/railsight``)."""
+    payload = json.dumps(
+        {
+            "kind": kind,
+            "version": CACHE_VERSION,
+            "data": description,
+            "code": generator_fingerprint(),
+        },
+        sort_keys=True,
+    )
+    return (root or CACHE_ROOT) / f"{kind}-{hashlib.sha256(payload.encode()).hexdigest()[:16]}"
+
+
+def _is_complete(folder: Path) -> bool:
+    return (folder / "complete.json").is_file()
+
+
+def _mark_complete(folder: Path, info: dict[str, Any]) -> None:
+    from core.io.images import write_text
+
+    write_text(folder / "complete.json", json.dumps(info, indent=2))
+
+
+# --------------------------------------------------------------------------------------------
+# PatchClass data
+
+
+@dataclass(frozen=True)
+class PatchPools:
+    """In-memory training material for PatchClass.
+
+    Attributes:
+        images: (N, S, S, 3) uint8 rail crops (positives).
+        masks: (N, S, S) uint8 {0, 1} their rail masks.
+        negatives: (M, S, S, 3) uint8 non-railway images.
+        description: what they are, for the card.
+    """
+
+    images: np.ndarray
+    masks: np.ndarray
+    negatives: np.ndarray
+    description: dict[str, Any]
+
+
+def _read_folder_crops(folder: Path, size: int) -> tuple[np.ndarray, np.ndarray]:
+    import cv2
+
+    from core.io.images import list_images, read_image, read_mask
+
+    images, masks = [], []
+    for path in list_images(folder, exclude_suffixes=("_mask.png", "_obstacle.png")):
+        mask_path = path.with_name(f"{path.stem}_mask.png")
+        if not mask_path.is_file():
+            continue
+        image = read_image(path)
+        mask = read_mask(mask_path, expected_shape=image.shape[:2])
+        if image.shape[:2] != (size, size):
+            image = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
+            mask = cv2.resize(mask, (size, size), interpolation=cv2.INTER_NEAREST)
+        images.append(image)
+        masks.append(mask)
+    if not images:
+        raise ValueError(f"{folder}: no NAME.png + NAME_mask.png pairs found")
+    return np.stack(images), np.stack(masks)
+
+
+def prepare_patch_pools(
+    config: PatchDataConfig, *, root: Path | None = None, progress: Progress | None = None
+) -> PatchPools:
+    """Generate (or reuse from the cache) rail crops and the negative pool, then load them.
+
+    Uses `core.data.synth.write_world_crops` for positives and
+    `core.world.negatives.default_negatives` for negatives.
+
+    Raises:
+        ValueError: a configured folder holds no usable images.
+    """
+    from core.io.images import write_npy
+
+    folder = cache_dir("patchclass", _patch_data_key(config), root)
+    crops_dir = folder / "crops"
+    negatives_path = folder / "negatives.npy"
+    if not _is_complete(folder):
+        folder.mkdir(parents=True, exist_ok=True)
+        if progress:
+            progress({"phase": "data", "message": f"rendering {config.crops} rail crops"})
+        from core.data.synth import write_world_crops
+
+        write_world_crops(crops_dir, config.crops, config.crops_seed, out=config.crop_size)
+        if progress:
+            progress({"phase": "data", "message": f"drawing {config.negatives} negatives"})
+        from core.world.negatives import default_negatives
+
+        source = default_negatives(
+            config.negatives_seed, image_folder=config.negatives_folder or None
+        )
+        rng = np.random.default_rng(config.negatives_seed)
+        negatives = np.stack(
+            [source.sample(rng, size=config.crop_size) for _ in range(config.negatives)]
+        )
+        write_npy(negatives_path, negatives)
+        _mark_complete(folder, _patch_data_key(config))
+    images, masks = _read_folder_crops(crops_dir, config.crop_size)
+    description = {
+        "positives": f"{len(images)} embedded-world rail crops (seed {config.crops_seed})",
+        "negatives": f"{config.negatives} default_negatives samples (seed {config.negatives_seed})",
+        "cache": str(folder.relative_to(REPO_ROOT)) if folder.is_relative_to(REPO_ROOT) else "",
+    }
+    if config.positives_folder:
+        extra_images, extra_masks = _read_folder_crops(
+            Path(config.positives_folder), config.crop_size
+        )
+        images = np.concatenate([images, extra_images])
+        masks = np.concatenate([masks, extra_masks])
+        description["extra_positives"] = f"{len(extra_images)} from {config.positives_folder}"
+    negatives = np.load(negatives_path, allow_pickle=False)
+    return PatchPools(images=images, masks=masks, negatives=negatives, description=description)
+
+
+def _patch_data_key(config: PatchDataConfig) -> dict[str, Any]:
+    # Only what changes the generated files; validation and extra folders are read live.
+    return {
+        "crops": config.crops,
+        "crops_seed": config.crops_seed,
+        "crop_size": config.crop_size,
+        "negatives": config.negatives,
+        "negatives_seed": config.negatives_seed,
+        "negatives_folder": config.negatives_folder,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Augmentation (numpy / OpenCV, per sample; a 112 px sample costs well under a millisecond)
+
+
+def photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConfig) -> np.ndarray:
+    """Colour, gamma, blur, noise and JPEG jitter of one (H, W, 3) uint8 image; returns a copy."""
+    import cv2
+
+    x = image.astype(np.float32)
+    c = config.colour
+    if c > 0:
+        brightness = rng.uniform(1 - c, 1 + c)
+        contrast = rng.uniform(1 - c, 1 + c)
+        saturation = rng.uniform(1 - c, 1 + c)
+        grey = x.mean(axis=2, keepdims=True)
+        x = grey + (x - grey) * saturation
+        x = (x - x.mean()) * contrast + x.mean()
+        x = x * brightness
+    if config.gamma > 0:
+        gamma = float(np.exp(rng.uniform(-config.gamma, config.gamma)))
+        x = 255.0 * (np.clip(x, 0, 255) / 255.0) ** gamma
+    if rng.random() < config.blur:
+        x = cv2.GaussianBlur(x, (0, 0), sigmaX=rng.uniform(0.3, 1.5))
+    if rng.random() < config.noise:
+        x = x + rng.normal(0.0, rng.uniform(1.0, 8.0), size=x.shape).astype(np.float32)
+    out = np.clip(x + 0.5, 0, 255).astype(np.uint8)
+    if rng.random() < config.jpeg:
+        ok, encoded = cv2.imencode(
+            ".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(30, 91))]
+        )
+        if ok:
+            out = cv2.imdecode(encoded, cv2.IMREAD_COLOR)[..., ::-1]
+    return np.ascontiguousarray(out)
+
+
+def _window(rng: np.random.Generator, mask: np.ndarray, side: int) -> tuple[int, int]:
+    """Top-left of a side x side window, centred near a random rail pixel when there is one."""
+    height, width = mask.shape
+    ys, xs = np.nonzero(mask)
+    if len(ys):
+        k = int(rng.integers(len(ys)))
+        cy = ys[k] + int(rng.integers(-side // 4, side // 4 + 1))
+        cx = xs[k] + int(rng.integers(-side // 4, side // 4 + 1))
+    else:
+        cy, cx = int(rng.integers(height)), int(rng.integers(width))
+    top = int(np.clip(cy - side // 2, 0, height - side))
+    left = int(np.clip(cx - side // 2, 0, width - side))
+    return top, left
+
+
+def _resize(array: np.ndarray, size: int, nearest: bool = False) -> np.ndarray:
+    import cv2
+
+    if array.shape[0] == size and array.shape[1] == size:
+        return array
+    mode = (
+        cv2.INTER_NEAREST
+        if nearest
+        else (cv2.INTER_AREA if array.shape[0] > size else cv2.INTER_LINEAR)
+    )
+    return cv2.resize(array, (size, size), interpolation=mode)
+
+
+def random_blob(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """A random filled shape (ellipse or star-ish polygon) in an (height, width) bool array."""
+    import cv2
+
+    canvas = np.zeros((height, width), np.uint8)
+    centre = (width / 2, height / 2)
+    if rng.random() < 0.4:
+        axes = (
+            max(1, int(width / 2 * rng.uniform(0.6, 1))),
+            max(1, int(height / 2 * rng.uniform(0.6, 1))),
+        )
+        cv2.ellipse(
+            canvas, (int(centre[0]), int(centre[1])), axes, rng.uniform(0, 180), 0, 360, 1, -1
+        )
+    else:
+        n = int(rng.integers(5, 11))
+        angles = np.sort(rng.uniform(0, 2 * np.pi, n))
+        radii = rng.uniform(0.45, 1.0, n)
+        points = np.stack(
+            [
+                centre[0] + radii * np.cos(angles) * width / 2,
+                centre[1] + radii * np.sin(angles) * height / 2,
+            ],
+            axis=1,
+        )
+        cv2.fillPoly(canvas, [np.round(points).astype(np.int32)], 1)
+    return canvas.astype(bool)
+
+
+def paste_cutouts(
+    image: np.ndarray,
+    target: np.ndarray,
+    anchor_mask: np.ndarray,
+    negatives: np.ndarray,
+    rng: np.random.Generator,
+    count: int,
+    size_range: tuple[float, float],
+    label: int | None = 0,
+) -> None:
+    """Paste `count` random-shaped cut-outs of random negatives into `image`, in place.
+
+    Each cut-out is centred on a random pixel of `anchor_mask` (so it overlaps the rails). Where
+    it lands, `target` is set to `label` (None leaves the target alone, as for obstacles that
+    must stay inside a proposed rail mask).
+
+    Shapes:
+        image: (H, W, 3) uint8; target, anchor_mask: (H, W); negatives: (M, S, S, 3) uint8.
+    """
+    height, width = target.shape
+    ys, xs = np.nonzero(anchor_mask)
+    if not len(ys):
+        return
+    for _ in range(count):
+        side_h = max(4, int(rng.uniform(*size_range) * min(height, width)))
+        side_w = max(4, int(side_h * rng.uniform(0.5, 2.0)))
+        side_w = min(side_w, width)
+        side_h = min(side_h, height)
+        source = negatives[int(rng.integers(len(negatives)))]
+        sy = int(rng.integers(0, source.shape[0] - side_h + 1))
+        sx = int(rng.integers(0, source.shape[1] - side_w + 1))
+        patch = source[sy : sy + side_h, sx : sx + side_w]
+        blob = random_blob(rng, side_h, side_w)
+        k = int(rng.integers(len(ys)))
+        top = int(np.clip(ys[k] - side_h // 2, 0, height - side_h))
+        left = int(np.clip(xs[k] - side_w // 2, 0, width - side_w))
+        region = image[top : top + side_h, left : left + side_w]
+        region[blob] = patch[blob]
+        if label is not None:
+            target[top : top + side_h, left : left + side_w][blob] = label
+
+
+class PatchBatches:
+    """``batches(step) -> SegmentationBatch`` for PatchClass (see the module docstring).
+
+    Shapes:
+        every batch: images (B, s, s, 3), target and loss_mask (B, s, s), s = ``sampling.sub_crop``.
+    """
+
+    def __init__(
+        self,
+        pools: PatchPools,
+        sampling: PatchSamplingConfig,
+        augment: AugmentConfig,
+        batch_size: int,
+        seed: int,
+    ) -> None:
+        if len(pools.images) == 0 or len(pools.negatives) == 0:
+            raise ValueError("PatchBatches needs at least one rail crop and one negative")
+        crop = pools.images.shape[1]
+        if sampling.sub_crop > crop:
+            raise ValueError(f"sampling.sub_crop {sampling.sub_crop} exceeds the crop side {crop}")
+        self.pools = pools
+        self.sampling = sampling
+        self.augment = augment
+        self.batch_size = batch_size
+        self.seed = seed
+
+    def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One (image, target, loss_mask) triple: (s, s, 3) uint8, (s, s) uint8, (s, s) uint8."""
+        s = self.sampling.sub_crop
+        crop_side = self.pools.images.shape[1]
+        i = int(rng.integers(len(self.pools.images)))
+        jitter = np.log1p(self.sampling.scale_jitter)
+        side = int(np.clip(round(s * np.exp(rng.uniform(-jitter, jitter))), 8, crop_side))
+        top, left = _window(rng, self.pools.masks[i], side)
+        window = (slice(top, top + side), slice(left, left + side))
+        loss_mask = _resize(self.pools.masks[i][window], s, nearest=True)
+        if rng.random() < self.sampling.negative_fraction:
+            negative = self.pools.negatives[int(rng.integers(len(self.pools.negatives)))]
+            zoom = rng.uniform(1.0, self.sampling.negative_zoom)
+            side_n = int(np.clip(round(s / zoom), 8, negative.shape[0]))
+            ny = int(rng.integers(0, negative.shape[0] - side_n + 1))
+            nx = int(rng.integers(0, negative.shape[1] - side_n + 1))
+            image = _resize(negative[ny : ny + side_n, nx : nx + side_n], s).copy()
+            target = np.zeros((s, s), np.uint8)
+        else:
+            image = _resize(self.pools.images[i][window], s).copy()
+            target = loss_mask.copy()
+            if rng.random() < self.sampling.pasted_fraction:
+                count = int(rng.integers(1, self.sampling.pasted_max + 1))
+                paste_cutouts(
+                    image,
+                    target,
+                    loss_mask,
+                    self.pools.negatives,
+                    rng,
+                    count,
+                    self.sampling.pasted_size,
+                )
+        if rng.random() < self.augment.flip:
+            image, target, loss_mask = image[:, ::-1], target[:, ::-1], loss_mask[:, ::-1]
+        return photometric(image, rng, self.augment), target, loss_mask
+
+    def __call__(self, step: int) -> SegmentationBatch:
+        rng = step_rng(self.seed, step)
+        images, targets, masks = zip(
+            *(self.sample(rng) for _ in range(self.batch_size)), strict=True
+        )
+        return SegmentationBatch(
+            images=torch.from_numpy(np.stack(images)),
+            target=torch.from_numpy(np.ascontiguousarray(np.stack(targets))),
+            loss_mask=torch.from_numpy(np.ascontiguousarray(np.stack(masks)).astype(bool)),
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Rail-mask data
+
+
+@dataclass(frozen=True)
+class FramePool:
+    """Frames for the rail-mask proposer, all at one working size.
+
+    Attributes:
+        images: (N, h, w, 3) uint8.
+        masks: (N, h, w) uint8 {0, 1}, every track's rail mask (seed convention).
+        negatives: (M, S, S, 3) uint8 cut-out material for obstacles on the track.
+        description: for the card.
+    """
+
+    images: np.ndarray
+    masks: np.ndarray
+    negatives: np.ndarray
+    description: dict[str, Any]
+
+
+_FRAME = (1920, 1080)  # (width, height) of the rendered scenes the windows are cut from
+
+
+def frame_shape(working_size: int) -> tuple[int, int]:
+    """(h, w) of 16:9 training frames with long side `working_size`."""
+    return round(working_size * 9 / 16), working_size
+
+
+def render_frames(
+    first_seed: int,
+    count: int,
+    shape: tuple[int, int],
+    *,
+    zoom: float,
+    trackless_fraction: float,
+    progress: Progress | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Render `count` embedded-world frames (scene seeds first_seed, first_seed + 1, ...).
+
+    Each frame is a random window of the 1920x1080 scene (zoom up to `zoom`, aspect jittered by
+    up to 20 %, so rails appear at several scales and slight anisotropy) rendered straight to
+    `shape`; a `trackless_fraction` of scenes has no track at all.
+
+    Returns:
+        images (count, h, w, 3) uint8 and rail masks (count, h, w) uint8.
+    """
+    from core.world.render import render
+    from core.world.scene import sample_scene
+
+    h, w = shape
+    images = np.zeros((count, h, w, 3), np.uint8)
+    masks = np.zeros((count, h, w), np.uint8)
+    for k in range(count):
+        seed = first_seed + k
+        rng = np.random.default_rng([seed, 7])
+        with_track = bool(rng.random() >= trackless_fraction)
+        spec = sample_scene(seed, width=_FRAME[0], height=_FRAME[1], with_track=with_track)
+        frame_w, frame_h = float(_FRAME[0]), float(_FRAME[1])
+        scale = 1.0 / rng.uniform(1.0, zoom)
+        win_w = frame_w * scale
+        win_h = min(frame_h, win_w * (h / w) * rng.uniform(0.8, 1.2))
+        x0 = rng.uniform(0.0, frame_w - win_w)
+        # Keep the bottom of the frame in most windows: that is where the track starts.
+        y0 = frame_h - win_h if rng.random() < 0.7 else rng.uniform(0.0, frame_h - win_h)
+        out = render(spec, window=(x0, y0, x0 + win_w, y0 + win_h), out_size=(w, h))
+        images[k] = out.image
+        masks[k] = out.rail_mask
+        if progress and (k + 1) % 50 == 0:
+            progress({"phase": "data", "message": f"rendered {k + 1}/{count} frames"})
+    return images, masks
+
+
+def prepare_frame_pool(
+    config: RailMaskDataConfig,
+    working_size: int,
+    *,
+    validation: bool = False,
+    root: Path | None = None,
+    progress: Progress | None = None,
+) -> FramePool:
+    """Render (or reuse from the cache) the training or validation frames of a rail-mask recipe."""
+    from core.io.images import write_npy
+
+    count = config.val_frames if validation else config.frames
+    first = config.val_seed if validation else config.frames_seed
+    key = {
+        "first_seed": first,
+        "count": count,
+        "working_size": working_size,
+        "zoom": config.zoom,
+        "trackless_fraction": config.trackless_fraction,
+        "negatives_seed": config.negatives_seed,
+    }
+    folder = cache_dir("railmask", key, root)
+    if not _is_complete(folder):
+        if progress:
+            progress({"phase": "data", "message": f"rendering {count} frames"})
+        images, masks = render_frames(
+            first,
+            count,
+            frame_shape(working_size),
+            zoom=config.zoom,
+            trackless_fraction=config.trackless_fraction,
+            progress=progress,
+        )
+        write_npy(folder / "images.npy", images)
+        write_npy(folder / "masks.npy", masks)
+        negatives = np.zeros((0, 64, 64, 3), np.uint8)
+        if not validation:
+            from core.world.negatives import default_negatives
+
+            try:
+                # Cut-outs for the track need objects and clutter, not whole (slow) scenes.
+                source = default_negatives(config.negatives_seed, with_scenes=False)
+            except TypeError:  # an older default_negatives without the option
+                source = default_negatives(config.negatives_seed)
+            rng = np.random.default_rng(config.negatives_seed)
+            negatives = np.stack([source.sample(rng, size=128) for _ in range(200)])
+        write_npy(folder / "negatives.npy", negatives)
+        _mark_complete(folder, key)
+    images = np.load(folder / "images.npy", allow_pickle=False)
+    return FramePool(
+        images=images,
+        masks=np.load(folder / "masks.npy", allow_pickle=False),
+        negatives=np.load(folder / "negatives.npy", allow_pickle=False),
+        description={
+            "frames": f"{len(images)} embedded-world frames from seed {first}",
+            "size": list(images.shape[1:3]),
+        },
+    )
+
+
+class RailMaskBatches:
+    """``batches(step) -> SegmentationBatch`` of whole frames; every pixel supervised.
+
+    A `obstacle_fraction` of frames gets negative cut-outs pasted on the track while the target
+    keeps them as rail: the proposer must include obstacles in the mask, or the local detector
+    would never look at them.
+    """
+
+    def __init__(
+        self,
+        pool: FramePool,
+        augment: AugmentConfig,
+        batch_size: int,
+        seed: int,
+        obstacle_fraction: float = 0.3,
+    ) -> None:
+        if len(pool.images) == 0:
+            raise ValueError("RailMaskBatches needs at least one frame")
+        self.pool = pool
+        self.augment = augment
+        self.batch_size = batch_size
+        self.seed = seed
+        self.obstacle_fraction = obstacle_fraction
+
+    def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        i = int(rng.integers(len(self.pool.images)))
+        image = self.pool.images[i].copy()
+        target = self.pool.masks[i].copy()
+        if len(self.pool.negatives) and target.any() and rng.random() < self.obstacle_fraction:
+            count = int(rng.integers(1, 3))
+            paste_cutouts(
+                image, target, target, self.pool.negatives, rng, count, (0.04, 0.15), label=None
+            )
+        if rng.random() < self.augment.flip:
+            image, target = image[:, ::-1], target[:, ::-1]
+        return photometric(image, rng, self.augment), np.ascontiguousarray(target)
+
+    def __call__(self, step: int) -> SegmentationBatch:
+        rng = step_rng(self.seed, step)
+        images, targets = zip(*(self.sample(rng) for _ in range(self.batch_size)), strict=True)
+        target = torch.from_numpy(np.stack(targets))
+        return SegmentationBatch(
+            images=torch.from_numpy(np.stack(images)),
+            target=target,
+            loss_mask=torch.ones_like(target, dtype=torch.bool),
+        )

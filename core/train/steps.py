@@ -1,0 +1,116 @@
+"""One step class per training method; each owns forward, loss, backward and the optimiser step.
+
+`core.train.loop.fit` calls ``step(batch) -> dict[str, float]`` and checkpoints ``step.model``
+and ``step.optimizers``; nothing else about the method leaks into the loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import torch
+from torch import nn
+
+from core.losses.masked import masked_cross_entropy
+from core.models.preprocess import preprocess
+
+
+def make_optimizer(
+    params: Iterable[nn.Parameter],
+    name: str = "sgd",
+    *,
+    lr: float = 0.1,
+    momentum: float = 0.9,
+    weight_decay: float = 1e-4,
+) -> torch.optim.Optimizer:
+    """The seed's SGD (lr 0.1, momentum 0.9, wd 1e-4; spec §4.3) or AdamW (momentum = beta1).
+
+    Raises:
+        ValueError: unknown optimiser name.
+    """
+    params = list(params)
+    if name == "sgd":
+        return torch.optim.SGD(params, lr=lr, momentum=momentum, weight_decay=weight_decay)
+    if name == "adamw":
+        return torch.optim.AdamW(params, lr=lr, betas=(momentum, 0.999), weight_decay=weight_decay)
+    raise ValueError(f"unknown optimizer {name!r}; use sgd or adamw")
+
+
+class MaskedSegmentationStep:
+    """Masked 2-class cross-entropy on a `core.train.data.SegmentationBatch`.
+
+    Shapes (of the batch):
+        images: (B, H, W, 3) uint8; target: (B, H, W) uint8 {0, 1}; loss_mask: (B, H, W) bool.
+    """
+
+    def __init__(
+        self,
+        model: nn.Module,
+        optimizer: torch.optim.Optimizer,
+        *,
+        channels_last: bool = False,
+        precision: str = "float32",
+    ) -> None:
+        if precision not in ("float32", "bfloat16"):
+            raise ValueError(f"precision must be float32 or bfloat16, got {precision!r}")
+        self.model = model
+        self.precision = precision
+        self.optimizer = optimizer
+        self.optimizers = [optimizer]
+        self.channels_last = channels_last
+        if channels_last:
+            self.model.to(memory_format=torch.channels_last)
+
+    def forward_loss(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
+        x = preprocess(batch.images)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        with torch.autocast(
+            x.device.type, dtype=torch.bfloat16, enabled=self.precision == "bfloat16"
+        ):
+            logits = self.model(x)
+        logits = logits.float()
+        return logits, masked_cross_entropy(logits, batch.target, batch.loss_mask)
+
+    def __call__(self, batch) -> dict[str, float]:
+        logits, loss = self.forward_loss(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        with torch.no_grad():
+            metrics = {"loss": float(loss)}
+            metrics.update(self.batch_metrics(logits.detach(), batch))
+        return metrics
+
+    def batch_metrics(self, logits: torch.Tensor, batch) -> dict[str, float]:
+        predicted = logits.argmax(dim=1)
+        mask = batch.loss_mask.bool()
+        correct = (predicted == batch.target.long()) & mask
+        return {"accuracy": float(correct.sum()) / max(1, int(mask.sum()))}
+
+
+class PatchClassStep(MaskedSegmentationStep):
+    """PatchClass (seed §4.2): CE only on rail-mask pixels; positives 1, negatives 0.
+
+    Reports the masked accuracy over the batch and separately the fraction of supervised
+    "not railway" pixels called anomalous (``recall_0``), the quantity detection relies on.
+    """
+
+    def batch_metrics(self, logits: torch.Tensor, batch) -> dict[str, float]:
+        metrics = super().batch_metrics(logits, batch)
+        negative = batch.loss_mask.bool() & (batch.target == 0)
+        hits = (logits.argmax(dim=1) == 0) & negative
+        metrics["recall_0"] = float(hits.sum()) / max(1, int(negative.sum()))
+        return metrics
+
+
+class RailMaskStep(MaskedSegmentationStep):
+    """Rail-mask proposer: every pixel supervised (loss_mask all true); reports rail IoU."""
+
+    def batch_metrics(self, logits: torch.Tensor, batch) -> dict[str, float]:
+        metrics = super().batch_metrics(logits, batch)
+        predicted = logits.argmax(dim=1) == 1
+        target = batch.target.bool()
+        union = int((predicted | target).sum())
+        metrics["iou"] = float((predicted & target).sum()) / union if union else 1.0
+        return metrics

@@ -1,0 +1,105 @@
+import json
+
+import pytest
+import torch
+
+from core.io import weights
+from core.io.weights import (
+    WeightsError,
+    list_weights,
+    load_card,
+    load_weights,
+    resolve_weights,
+    save_weights,
+    sha256_file,
+)
+from core.models import create_model
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture
+def saved(tmp_path):
+    torch.manual_seed(0)
+    model = create_model("patchclass_k13")
+    card = {"metrics": {"fishy_val": {"auroc": 0.5}}, "localise": {"density_kernel": 11}}
+    return save_weights(model, card, tmp_path / "tiny.safetensors"), model
+
+
+def test_card_is_written_beside_with_hash_and_metadata(saved):
+    path, model = saved
+    card = json.loads(path.with_suffix(".json").read_text())
+    assert card["name"] == "tiny" and card["model"] == "patchclass_k13"
+    assert card["sha256"] == sha256_file(path)
+    assert card["num_params"] == 56_418 and card["receptive_field"] == 13
+    assert card["metrics"]["fishy_val"]["auroc"] == 0.5
+    assert load_card(path) == card
+
+
+def test_load_rebuilds_an_equal_model_in_eval_mode(saved):
+    path, model = saved
+    loaded = load_weights(path)
+    assert not loaded.model.training and loaded.path == path
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, loaded.model.state_dict()[key])
+
+
+def test_corrupt_bytes_are_refused(saved):
+    path, _ = saved
+    data = bytearray(path.read_bytes())
+    path.write_bytes(bytes(data[: len(data) // 2]))
+    with pytest.raises(WeightsError):
+        load_weights(path)
+
+
+def test_pickle_file_is_refused_without_unpickling(tmp_path):
+    model = create_model("patchclass_k13")
+    path = tmp_path / "evil.safetensors"
+    torch.save(model.state_dict(), path)
+    with pytest.raises(WeightsError, match="pickled"):
+        load_weights(path)
+
+
+def test_non_safetensors_suffix_is_refused(tmp_path):
+    path = tmp_path / "model.pth"
+    path.write_bytes(b"\x80\x04")
+    with pytest.raises(WeightsError, match="safetensors"):
+        load_weights(path)
+
+
+def test_sha_mismatch_is_refused(saved):
+    path, _ = saved
+    card_file = path.with_suffix(".json")
+    card = json.loads(card_file.read_text())
+    card["sha256"] = "0" * 64
+    card_file.write_text(json.dumps(card))
+    with pytest.raises(WeightsError, match="sha256"):
+        load_weights(path)
+    assert load_weights(path, verify=False).card["sha256"] == "0" * 64
+
+
+def test_missing_card_is_reported(saved):
+    path, _ = saved
+    path.with_suffix(".json").unlink()
+    with pytest.raises(FileNotFoundError, match="card"):
+        load_weights(path)
+
+
+def test_wrong_keys_or_shapes_are_named(saved, tmp_path):
+    path, _ = saved
+    card = json.loads(path.with_suffix(".json").read_text())
+    # A k13 file under a card that claims k21: shapes and keys differ.
+    card["model"], card["model_config"] = "patchclass_k21", {"stages": 1, "in_channels": 3}
+    path.with_suffix(".json").write_text(json.dumps(card))
+    with pytest.raises(WeightsError, match="do not match the model"):
+        load_weights(path)
+
+
+def test_unknown_shipped_name_lists_the_shipped(monkeypatch, tmp_path, saved):
+    path, _ = saved
+    monkeypatch.setattr(weights, "WEIGHTS_DIR", path.parent)
+    assert list_weights() == ["tiny"]
+    assert resolve_weights("tiny") == path
+    assert load_weights("tiny").card["name"] == "tiny"
+    with pytest.raises(FileNotFoundError, match="shipped: tiny"):
+        resolve_weights("nope")

@@ -1,0 +1,139 @@
+import numpy as np
+import pytest
+import torch
+
+from core.config import AugmentConfig, PatchSamplingConfig
+from core.train import data
+from core.train.data import PatchBatches, RailMaskBatches, cache_dir, paste_cutouts, photometric
+
+NO_AUGMENT = AugmentConfig(flip=0.0, colour=0.0, gamma=0.0, blur=0.0, noise=0.0, jpeg=0.0)
+
+
+def test_batches_have_the_sub_crop_shape_and_types(striped_pools):
+    batches = PatchBatches(striped_pools(), PatchSamplingConfig(sub_crop=32), AugmentConfig(), 5, 0)
+    batch = batches(0)
+    assert batch.images.shape == (5, 32, 32, 3) and batch.images.dtype == torch.uint8
+    assert batch.target.shape == (5, 32, 32) and batch.loss_mask.dtype == torch.bool
+
+
+def test_same_step_same_batch_and_steps_differ(striped_pools):
+    batches = PatchBatches(striped_pools(), PatchSamplingConfig(sub_crop=32), AugmentConfig(), 4, 3)
+    a, b, c = batches(7), batches(7), batches(8)
+    assert torch.equal(a.images, b.images) and torch.equal(a.target, b.target)
+    assert not torch.equal(a.images, c.images)
+
+
+def test_positives_are_one_on_the_mask_and_negatives_zero(striped_pools):
+    pools = striped_pools()
+    sampling = PatchSamplingConfig(sub_crop=32, scale_jitter=0.0, negative_fraction=0.0)
+    positive = PatchBatches(pools, sampling, NO_AUGMENT, 8, 0)(0)
+    assert torch.equal(positive.target.bool(), positive.loss_mask)
+    assert positive.loss_mask.any()
+    negative_sampling = PatchSamplingConfig(sub_crop=32, scale_jitter=0.0, negative_fraction=1.0)
+    negative = PatchBatches(pools, negative_sampling, NO_AUGMENT, 8, 0)(0)
+    assert not negative.target.any() and negative.loss_mask.any()
+    # Negative inputs are noise, not the striped crop.
+    assert negative.images.float().std() > positive.images.float().std()
+
+
+def test_negative_fraction_is_about_right(striped_pools):
+    pools = striped_pools()
+    sampling = PatchSamplingConfig(sub_crop=32, negative_fraction=0.5)
+    batch = PatchBatches(pools, sampling, NO_AUGMENT, 200, 0)(0)
+    positives = batch.target.flatten(1).any(dim=1).float().mean().item()
+    assert 0.35 < positives < 0.65
+
+
+def test_pasted_negatives_are_labelled_zero_inside_the_mask(striped_pools):
+    pools = striped_pools()
+    sampling = PatchSamplingConfig(
+        sub_crop=32, negative_fraction=0.0, pasted_fraction=1.0, pasted_max=2, scale_jitter=0.0
+    )
+    batch = PatchBatches(pools, sampling, NO_AUGMENT, 16, 0)(0)
+    zeros_in_mask = batch.loss_mask & (batch.target == 0)
+    assert zeros_in_mask.any()
+    # Labels are 0 only where pasted noise replaced the flat grey of the stripe pattern.
+    flat = torch.from_numpy(pools.images[0, 0, 1]).int()
+    differs = (batch.images.int() - flat).abs().sum(-1) > 0
+    assert differs[zeros_in_mask].float().mean() > 0.9
+
+
+def test_paste_cutouts_in_place_and_label_none():
+    rng = np.random.default_rng(0)
+    image = np.zeros((40, 40, 3), np.uint8)
+    target = np.ones((40, 40), np.uint8)
+    negatives = np.full((2, 40, 40, 3), 255, np.uint8)
+    paste_cutouts(image, target, target.copy(), negatives, rng, 2, (0.2, 0.4), label=None)
+    assert image.any() and target.all()
+    paste_cutouts(image, target, target.copy(), negatives, rng, 1, (0.2, 0.4), label=0)
+    assert not target.all()
+
+
+def test_photometric_is_deterministic_and_keeps_shape():
+    image = np.random.default_rng(1).integers(0, 256, (24, 24, 3), dtype=np.uint8)
+    config = AugmentConfig(blur=1.0, noise=1.0, jpeg=1.0)
+    a = photometric(image, np.random.default_rng(5), config)
+    b = photometric(image, np.random.default_rng(5), config)
+    assert a.shape == image.shape and a.dtype == np.uint8 and np.array_equal(a, b)
+    assert not np.array_equal(a, image)
+
+
+def test_sub_crop_larger_than_crops_is_refused(striped_pools):
+    with pytest.raises(ValueError, match="exceeds"):
+        PatchBatches(striped_pools(size=64), PatchSamplingConfig(sub_crop=96), NO_AUGMENT, 2, 0)
+
+
+def test_cache_dir_depends_on_the_description(tmp_path):
+    a = cache_dir("patchclass", {"crops": 1}, tmp_path)
+    assert a == cache_dir("patchclass", {"crops": 1}, tmp_path)
+    assert a != cache_dir("patchclass", {"crops": 2}, tmp_path)
+    assert a.parent == tmp_path
+
+
+def test_railmask_batches_supervise_every_pixel_and_keep_obstacles_as_rail(frame_pool):
+    pool = frame_pool()
+    batches = RailMaskBatches(pool, NO_AUGMENT, 4, 0, obstacle_fraction=1.0)
+    batch = batches(0)
+    assert batch.images.shape == (4, 36, 64, 3) and batch.loss_mask.all()
+    expected = torch.from_numpy(pool.masks[0]).to(batch.target.dtype)
+    assert all(torch.equal(target, expected) for target in batch.target)
+    # Cut-outs were pasted (the frames are two flat greys) but stay labelled as rail.
+    assert not torch.equal(batch.images, torch.from_numpy(pool.images[:4]))
+
+
+def test_prepare_patch_pools_uses_the_cache(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_write_world_crops(out_dir, n, seed, *, out=224):
+        from core.io.images import write_png
+
+        calls.append(n)
+        for i in range(n):
+            image = np.full((out, out, 3), 10 * i, np.uint8)
+            mask = np.zeros((out, out), np.uint8)
+            mask[:, out // 3 :] = 1
+            write_png(out_dir / f"crop{i}.png", image)
+            write_png(out_dir / f"crop{i}_mask.png", mask)
+        return []
+
+    class FakeNegatives:
+        def sample(self, rng, size=224):
+            return rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
+
+    import sys
+    import types
+
+    synth = types.ModuleType("core.data.synth")
+    synth.write_world_crops = fake_write_world_crops
+    negatives = types.ModuleType("core.world.negatives")
+    negatives.default_negatives = lambda seed, image_folder=None: FakeNegatives()
+    monkeypatch.setitem(sys.modules, "core.data.synth", synth)
+    monkeypatch.setitem(sys.modules, "core.world.negatives", negatives)
+    from core.config import PatchDataConfig
+
+    config = PatchDataConfig(crops=3, negatives=2, crop_size=32)
+    pools = data.prepare_patch_pools(config, root=tmp_path)
+    again = data.prepare_patch_pools(config, root=tmp_path)
+    assert calls == [3]
+    assert pools.images.shape == (3, 32, 32, 3) and pools.negatives.shape == (2, 32, 32, 3)
+    assert np.array_equal(pools.negatives, again.negatives)

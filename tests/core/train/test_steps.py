@@ -1,0 +1,52 @@
+import pytest
+import torch
+
+from core.models import create_model
+from core.train.data import SegmentationBatch
+from core.train.steps import PatchClassStep, RailMaskStep, make_optimizer
+
+torch.set_num_threads(1)
+
+
+def fixed_batch(size: int = 24) -> SegmentationBatch:
+    generator = torch.Generator().manual_seed(0)
+    images = torch.randint(0, 256, (4, size, size, 3), dtype=torch.uint8, generator=generator)
+    images[:2, :, ::3] = 255  # positives have a stripe pattern
+    target = torch.zeros(4, size, size, dtype=torch.uint8)
+    target[:2] = 1
+    mask = torch.zeros(4, size, size, dtype=torch.bool)
+    mask[:, :, size // 4 : 3 * size // 4] = True
+    return SegmentationBatch(images=images, target=target, loss_mask=mask)
+
+
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_steps_on_a_fixed_batch_reduce_the_loss(precision):
+    torch.manual_seed(0)
+    model = create_model("patchclass_k13")
+    step = PatchClassStep(model, make_optimizer(model.parameters(), lr=0.05), precision=precision)
+    batch = fixed_batch()
+    losses = [step(batch)["loss"] for _ in range(8)]
+    assert losses[-1] < losses[0]
+
+
+def test_patchclass_step_reports_accuracy_and_recall():
+    model = create_model("patchclass_k13")
+    metrics = PatchClassStep(model, make_optimizer(model.parameters()))(fixed_batch())
+    assert set(metrics) == {"loss", "accuracy", "recall_0"}
+    assert 0.0 <= metrics["accuracy"] <= 1.0
+
+
+def test_railmask_step_reports_iou():
+    model = create_model("railmask_unet", working_size=64)
+    batch = fixed_batch(32)
+    batch = SegmentationBatch(batch.images, batch.target, torch.ones_like(batch.loss_mask))
+    metrics = RailMaskStep(model, make_optimizer(model.parameters(), "adamw", lr=1e-3))(batch)
+    assert 0.0 <= metrics["iou"] <= 1.0
+
+
+def test_bad_names_are_refused():
+    model = create_model("patchclass_k13")
+    with pytest.raises(ValueError, match="optimizer"):
+        make_optimizer(model.parameters(), "lion")
+    with pytest.raises(ValueError, match="precision"):
+        PatchClassStep(model, make_optimizer(model.parameters()), precision="fp8")

@@ -1,0 +1,38 @@
+import json
+from pathlib import Path
+
+import pytest
+
+from core.config import load_recipe, to_dict
+from core.io.weights import WEIGHTS_DIR, load_card, sha256_file
+from core.models import create_model, list_models
+
+RECIPES = sorted(WEIGHTS_DIR.glob("*.toml"))
+SHIPPED = sorted(WEIGHTS_DIR.glob("*.safetensors"))
+EXPECTED = {"local_rf13", "local_rf21", "local_rf29", "local_rf35", "local_rf51", "railmask"}
+
+
+def test_the_expected_recipes_exist():
+    assert EXPECTED <= {p.stem for p in RECIPES}
+
+
+@pytest.mark.parametrize("path", RECIPES, ids=lambda p: p.stem)
+def test_recipe_parses_strictly_and_names_a_model(path: Path):
+    recipe = load_recipe(path)
+    assert recipe.recipe.name == path.stem
+    assert recipe.model.name in list_models()
+    model = create_model(recipe.model.name, **recipe.model.overrides)
+    assert sum(p.numel() for p in model.parameters()) * 4 < 2_000_000  # float32 bytes < 2 MB
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_weights_have_card_recipe_and_current_config(path: Path):
+    card = load_card(path)
+    recipe_path = path.with_suffix(".toml")
+    assert recipe_path.is_file(), f"{path.name} has no recipe"
+    assert card["sha256"] == sha256_file(path)
+    assert path.stat().st_size < 2_000_000
+    resolved_now = to_dict(load_recipe(recipe_path, card.get("overrides", [])))
+    assert json.loads(json.dumps(resolved_now)) == card["resolved_config"], (
+        "the recipe's defaults changed since these weights were trained; retrain or update"
+    )
