@@ -912,12 +912,20 @@ def _miss_order(entry: dict[str, Any]) -> tuple[int, float]:
     return (0, density) if entry.get("has_obstacle") else (1, -density)
 
 
+def _is_wrong(entry: dict[str, Any]) -> bool:
+    # `correct` (found, centroid in the box) only speaks for obstacle images; an obstacle-free
+    # image is wrong only when something was found on it.
+    if entry.get("has_obstacle"):
+        return not entry.get("correct")
+    return bool(entry.get("found"))
+
+
 def worst_misses(report: dict[str, Any], data_dir: Path, limit: int = 8) -> None:
     """The images the default setting got wrong, worst first, from the report's ``per_image``."""
     from core.io.images import ImageError, resolve_under
 
     wrong = sorted(
-        (e for e in report.get("per_image") or [] if not e.get("correct")), key=_miss_order
+        (e for e in report.get("per_image") or [] if _is_wrong(e)), key=_miss_order
     )[:limit]
     st.subheader("Worst misses at the default setting")
     if not wrong:

@@ -230,7 +230,7 @@ def test_evaluate_refuses_paths_outside_the_data_root(app_env):
 
 def test_evaluate_shows_a_report(app_env):
     folder = app_env / "tiny"
-    write_folder_dataset(folder, count=2)
+    write_folder_dataset(folder, count=3)
     report = {
         "auroc": 0.9,
         "ap": 0.8,
@@ -246,8 +246,10 @@ def test_evaluate_shows_a_report(app_env):
         "roc": {"fpr": [0.0, 0.5, 1.0], "tpr": [0.0, 0.8, 1.0]},
         "f1_grid": {"kernels": [7, 11], "thresholds": [0.5, 0.6], "f1": [[0.5, 0.6], [0.7, 0.75]]},
         "per_image": [
+            # As core.evaluate writes it: `correct` is False on every obstacle-free image.
             {"name": "s0", "has_obstacle": True, "found": False, "correct": False},
-            {"name": "s1", "has_obstacle": False, "found": False, "correct": True},
+            {"name": "s1", "has_obstacle": False, "found": False, "correct": False},
+            {"name": "s2", "has_obstacle": False, "found": True, "correct": False},
         ],
         "weights": "local_rf21",
         "data": str(folder),
@@ -261,8 +263,10 @@ def test_evaluate_shows_a_report(app_env):
     _assert_clean(at)
     assert _metric(at, "Pixel AUROC") == "0.900"
     assert len(at.get("plotly_chart")) == 2
-    assert len(at.image) == 1  # the one missed image, s0
+    # The missed obstacle (s0) and the false alarm (s2); the correctly quiet s1 is not a miss.
+    assert len(at.image) == 2
     assert at.image[0].captions[0].startswith("s0: missed")
+    assert at.image[1].captions[0].startswith("s2: false alarm")
 
 
 def test_evaluate_runs_core_evaluate_in_a_subprocess(app_env):
