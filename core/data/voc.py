@@ -43,24 +43,10 @@ VOC_CLASSES = (
     "train",
     "tvmonitor",
 )
-# Seed: classes 2, 6-15, 17-20; aeroplane, bird, boat, bottle and pottedplant are excluded.
-ALLOWED_CLASSES = (
-    "bicycle",
-    "bus",
-    "car",
-    "cat",
-    "chair",
-    "cow",
-    "diningtable",
-    "dog",
-    "horse",
-    "motorbike",
-    "person",
-    "sheep",
-    "sofa",
-    "train",
-    "tvmonitor",
-)
+# Seed: classes 2, 6-15, 17-20; aeroplane, bird, boat, bottle and pottedplant are excluded
+# (and id 0, the background, is no object).
+EXCLUDED_CLASSES = ("background", "aeroplane", "bird", "boat", "bottle", "pottedplant")
+ALLOWED_CLASSES = tuple(c for c in VOC_CLASSES if c not in EXCLUDED_CLASSES)
 MIN_SIZE_PX = 50
 CROP_MARGIN_PX = 5
 

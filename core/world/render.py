@@ -1421,6 +1421,22 @@ def _rail_flags(world: _World, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return flags
 
 
+def _occlusion(spec, world, grid) -> np.ndarray:
+    """(grid.height, grid.width) bool: pixels covered by a vertical object (mast, pier, ...)."""
+    occluded = np.zeros((grid.height, grid.width), bool)
+    _draw_objects(
+        spec,
+        world,
+        grid,
+        np.zeros((1, 1, 3), np.float32),
+        np.zeros((1, 1), np.float32),
+        occluded,
+        {},
+        colour=False,
+    )
+    return occluded
+
+
 def _rail_mask_only(spec: SceneSpec, grid: _Grid) -> np.ndarray:
     world = _world(spec)
     camera = spec.camera
@@ -1435,17 +1451,7 @@ def _rail_mask_only(spec: SceneSpec, grid: _Grid) -> np.ndarray:
         x = (t[gi] * rays[gi, 0]).astype(np.float32)
         y = (t[gi] * rays[gi, 1]).astype(np.float32)
         rail[gi] = _rail_flags(world, x, y)
-    occluded = np.zeros((grid.height, grid.width), bool)
-    _draw_objects(
-        spec,
-        world,
-        grid,
-        np.zeros((1, 1, 3), np.float32),
-        np.zeros((1, 1), np.float32),
-        occluded,
-        {},
-        colour=False,
-    )
+    occluded = _occlusion(spec, world, grid)
     return (rail.reshape(grid.height, grid.width) & ~occluded).astype(np.uint8)
 
 
@@ -1646,17 +1652,7 @@ def rail_pairs(spec: SceneSpec) -> list[RailPair]:
     if not world.fields:
         return []
     grid = _Grid(0.0, 0.0, 1.0, 1.0, spec.width, spec.height, 0)
-    occluded = np.zeros((spec.height, spec.width), bool)
-    _draw_objects(
-        spec,
-        world,
-        grid,
-        np.zeros((1, 1, 3), np.float32),
-        np.zeros((1, 1), np.float32),
-        occluded,
-        {},
-        colour=False,
-    )
+    occluded = _occlusion(spec, world, grid)
     pairs = []
     for field_ in world.fields:
         left, right = project_rail_pair(spec.camera, field_.track, occlusion=occluded)

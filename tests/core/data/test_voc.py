@@ -61,3 +61,12 @@ def test_layout_and_xml_errors(tmp_path):
     bad.write_text("<annotation><object><name>cow</name></object>")
     with pytest.raises(ValueError, match="VOC annotation"):
         read_annotations(bad)
+
+
+def test_allowed_classes_are_the_seeds_fifteen():
+    from core.data.voc import ALLOWED_CLASSES
+
+    assert ALLOWED_CLASSES == (
+        "bicycle", "bus", "car", "cat", "chair", "cow", "diningtable", "dog",
+        "horse", "motorbike", "person", "sheep", "sofa", "train", "tvmonitor",
+    )  # fmt: skip
