@@ -12,7 +12,7 @@ import importlib
 import sys
 
 # Order is the order shown by --help.
-COMMANDS = ("data", "train", "railmask", "score", "evaluate", "detect", "bench")
+COMMANDS = ("data", "train", "railmask", "score", "evaluate", "detect", "probe", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -318,6 +318,7 @@ class PatchDataConfig:
     Attributes:
         crops: obstacle-free 224 px rail crops from the embedded world (positives).
         crops_seed: world seed for the crops.
+        crops_per_scene: at most this many crops from one world frame (fewer = more scenes).
         crop_size: side of the written crops in px (the seed's 224).
         negatives: 224 px non-railway images in the negative pool.
         negatives_seed: seed for `core.world.negatives.default_negatives`.
@@ -329,6 +330,7 @@ class PatchDataConfig:
 
     crops: int = 600
     crops_seed: int = 1000
+    crops_per_scene: int = 4
     crop_size: int = 224
     negatives: int = 600
     negatives_seed: int = 2000
@@ -342,6 +344,8 @@ class PatchDataConfig:
             raise ValueError("data.val_seed must differ from data.crops_seed (held-out validation)")
         if self.crops < 1 or self.negatives < 1:
             raise ValueError("data.crops and data.negatives must be >= 1")
+        if self.crops_per_scene < 1:
+            raise ValueError("data.crops_per_scene must be >= 1")
 
 
 @dataclass(frozen=True, slots=True)
@@ -359,6 +363,11 @@ class PatchSamplingConfig:
             labelled 0; teaches the boundary between rail and foreign objects.
         pasted_max: max number of cut-outs per pasted positive.
         pasted_size: (min, max) cut-out side as a fraction of `sub_crop`.
+        pasted_soft: probability that a cut-out is feathered and brightness-matched like a
+            FishyRails obstacle instead of pasted with a hard edge.
+        grey: probability that a photo or clutter negative is desaturated and brought to the
+            brightness of the rails it stands in for (`core.train.data.greyed`); trackless
+            scenes are left alone (their grey ground would turn into ballast look-alikes).
     """
 
     sub_crop: int = 112
@@ -368,8 +377,12 @@ class PatchSamplingConfig:
     pasted_fraction: float = 0.0
     pasted_max: int = 3
     pasted_size: tuple[float, float] = (0.1, 0.4)
+    pasted_soft: float = 0.0
+    grey: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.pasted_soft <= 1.0 or not 0.0 <= self.grey <= 1.0:
+            raise ValueError("sampling.pasted_soft and grey are probabilities in [0, 1]")
         if self.sub_crop < 16 or self.sub_crop % 4:
             raise ValueError(
                 f"sampling.sub_crop must be a multiple of 4, >= 16, got {self.sub_crop}"

@@ -31,6 +31,22 @@ def _positive(text: str) -> int:
     return value
 
 
+def _add_workers(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--workers",
+        type=_positive,
+        default=None,
+        help="processes for world frames (default: the usable CPUs, at most 8); the output "
+        "does not depend on it",
+    )
+
+
+def _workers(args: argparse.Namespace) -> int:
+    from core.data.parallel import default_workers
+
+    return args.workers or default_workers()
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("data", help="generate world data, FishyRails sets and crops")
     sub = parser.add_subparsers(dest="data_command", metavar="SUBCOMMAND", required=True)
@@ -51,6 +67,10 @@ def register(subparsers) -> None:
     crops.add_argument("--start", default="rs00000", help="first RailSem19 frame name")
     crops.add_argument("--end", default="rs07499", help="last RailSem19 frame name")
     crops.add_argument("--max-frames", type=_positive, default=None)
+    crops.add_argument(
+        "--per-scene", type=_positive, default=4, help="at most this many world crops per frame"
+    )
+    _add_workers(crops)
     crops.set_defaults(func=run, action="crops")
 
     fishy = sub.add_parser("fishy", help="FishyRails crops: obstacle crops + their clean twins")
@@ -64,12 +84,7 @@ def register(subparsers) -> None:
     fishy.add_argument("--start", default="rs07500")
     fishy.add_argument("--end", default="rs08499")
     fishy.add_argument("--max-frames", type=_positive, default=None)
-    fishy.add_argument(
-        "--workers",
-        type=_positive,
-        default=None,
-        help="processes for world frames (default: up to 2 CPUs); output does not depend on it",
-    )
+    _add_workers(fishy)
     fishy.set_defaults(func=run, action="fishy")
 
     preview = sub.add_parser("preview", help="contact sheet of world scenes with masks overlaid")
@@ -96,7 +111,14 @@ def run(args: argparse.Namespace) -> int:
                 max_frames=args.max_frames,
             )
         else:
-            paths = synth.write_world_crops(args.out, args.n, args.seed, size=args.size)
+            paths = synth.write_world_crops(
+                args.out,
+                args.n,
+                args.seed,
+                size=args.size,
+                max_per_frame=args.per_scene,
+                workers=_workers(args),
+            )
             stats = {"crops": len(paths)}
     elif args.action == "fishy":
         if args.railsem19 is not None:
@@ -124,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
                 obstacles_per_frame=args.obstacles_per_frame,
                 size=args.size,
                 bank=bank,
+                workers=_workers(args),
             ).to_json()
     elif args.action == "preview":
         from core.io.images import write_png

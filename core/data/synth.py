@@ -23,6 +23,7 @@ same seed gives byte-identical files.
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections import Counter
 from dataclasses import asdict, dataclass, field
@@ -34,6 +35,7 @@ import numpy as np
 from core.data.crops import CropBox, crop_boxes_from_pairs, cut_crop, is_main_track, pair_midpoints
 from core.data.fishyrails import OBSTACLE_LABEL, PasteConfig, fishy_frame, paste_obstacle
 from core.data.folder import Sample, bbox, write_sample
+from core.data.parallel import item_rng, ordered_map
 
 SEED_SPACE = 2**31 - 1
 MAX_EMPTY_FRAMES = 200  # frames in a row without a usable crop before giving up
@@ -130,6 +132,25 @@ def write_synth_frames(
 # -- training positives -----------------------------------------------------------------------
 
 
+def _world_frame_crops(job: tuple[int, ...]) -> list[tuple[Sample, float]]:
+    """(crop, crop side in frame px) of world frame `frame` of a crop set (pure, for workers)."""
+    seed, frame, width, height, out, max_per_frame, min_side = job
+    sample_scene, render, rail_pairs = world_renderer()
+    rng = item_rng(seed, frame)
+    spec = sample_scene(int(rng.integers(SEED_SPACE)), width=width, height=height)
+    boxes = crop_boxes_from_pairs(
+        rail_pairs(spec), (width, height), min_side=min_side, main_only=False
+    )
+    take = min(max_per_frame, len(boxes))
+    samples = []
+    for k in sorted(int(i) for i in rng.choice(len(boxes), size=take, replace=False)):
+        rendered = render(spec, window=boxes[k].box, out_size=(out, out))
+        mask = rendered.rail_mask.astype(np.uint8)
+        sample = Sample(f"w{frame:06d}_{k:02d}", rendered.image, mask, None, False, None)
+        samples.append((sample, float(boxes[k].width)))
+    return samples
+
+
 def write_world_crops(
     out_dir: str | Path,
     n: int,
@@ -139,52 +160,46 @@ def write_world_crops(
     size: tuple[int, int] = (1920, 1080),
     max_per_frame: int = 4,
     min_side: int = 128,
+    workers: int = 1,
 ) -> list[Path]:
     """Write `n` obstacle-free rail crops along main *and* side tracks (folder format, flag 0).
 
     Each frame contributes at most `max_per_frame` of its seed-§1.3 crops (drawn at random), so the
-    set spans many scenes. Only the crop windows are rendered. Names: ``wFFFFFF_KK``.
+    set spans at least n / max_per_frame scenes. Only the crop windows are rendered. Names:
+    ``wFFFFFF_KK``. Frame f is a pure function of (seed, f), so `workers` processes write the same
+    files as one.
 
     Returns:
         Paths of the written images, in order.
     """
-    sample_scene, render, rail_pairs = world_renderer()
     n, (width, height) = _check_n(n), _check_size(size)
+    if max_per_frame < 1:
+        raise ValueError(f"max_per_frame must be >= 1, got {max_per_frame}")
     root = Path(out_dir)
-    rng = np.random.default_rng(seed)
     paths: list[Path] = []
-    frame, empty, sides, rail = 0, 0, [], []
-    while len(paths) < n:
-        spec = sample_scene(int(rng.integers(SEED_SPACE)), width=width, height=height)
-        boxes = crop_boxes_from_pairs(
-            rail_pairs(spec), (width, height), min_side=min_side, main_only=False
-        )
-        if not boxes:
-            empty += 1
-            if empty > MAX_EMPTY_FRAMES:
-                raise ValueError(f"{empty} world frames in a row gave no rail crop")
-            frame += 1
-            continue
-        empty = 0
-        take = min(max_per_frame, len(boxes), n - len(paths))
-        for k in sorted(int(i) for i in rng.choice(len(boxes), size=take, replace=False)):
-            box = boxes[k]
-            rendered = render(spec, window=box.box, out_size=(out, out))
-            mask = rendered.rail_mask.astype(np.uint8)
-            sample = Sample(f"w{frame:06d}_{k:02d}", rendered.image, mask, None, False, None)
+    frames, empty, sides, rail = 0, 0, [], []
+    jobs = ((seed, f, width, height, out, max_per_frame, min_side) for f in itertools.count())
+    for samples in ordered_map(_world_frame_crops, jobs, workers):
+        frames += 1
+        empty = 0 if samples else empty + 1
+        if empty > MAX_EMPTY_FRAMES:
+            raise ValueError(f"{empty} world frames in a row gave no rail crop")
+        for sample, side in samples[: n - len(paths)]:
             paths.append(write_sample(root, sample))
-            sides.append(box.width)
-            rail.append(float(mask.mean()))
-        frame += 1
+            sides.append(side)
+            rail.append(float(sample.rail_mask.mean()))
+        if len(paths) >= n:
+            break
     _write_json(
         root / "stats.json",
         {
             "kind": "world_crops",
             "seed": int(seed),
             "crops": len(paths),
-            "frames": frame,
+            "frames": frames,
             "size": [width, height],
             "out": out,
+            "max_per_frame": max_per_frame,
             "mean_side_px": float(np.mean(sides)),
             "mean_rail_fraction": float(np.mean(rail)),
         },
@@ -472,46 +487,39 @@ def write_fishy(
 
         # Drawn once here; forked workers share it instead of each drawing their own.
         bank = ObstacleBank.default(int(seed), px_per_m=110.0)
-    batch = 4 * workers
-    pool = None
-    if workers > 1:
-        import multiprocessing
-
-        pool = multiprocessing.get_context("fork").Pool(workers, _init_worker, (job, bank))
-        results = lambda frames: pool.imap(_fishy_frame_positives, frames)  # noqa: E731
-    else:
-        _init_worker(job, bank)
-        results = lambda frames: map(_fishy_frame_positives, frames)  # noqa: E731
+    results = ordered_map(
+        _fishy_frame_positives,
+        itertools.count(),
+        workers,
+        initializer=_init_worker,
+        initargs=(job, bank),
+    )
     frames_used, empty = 0, 0
     try:
-        for first in range(0, 10**9, batch):
-            for result in results(range(first, first + batch)):
-                if writer.stats.positives >= n:
-                    break
-                frames_used = result.frame + 1
-                writer.stats.rejected += result.rejected
-                if result.error:
-                    writer.scene_errors.append(result.error)
-                empty = 0 if result.positives else empty + 1
-                if empty > MAX_EMPTY_FRAMES:
-                    raise ValueError(f"{empty} world frames in a row gave no obstacle crop")
-                for (
-                    stem,
-                    fishy_image,
-                    clean_image,
-                    rail_mask,
-                    label,
-                    inside,
-                    record,
-                ) in result.positives[: n - writer.stats.positives]:
-                    writer.write_pair(
-                        stem, fishy_image, clean_image, rail_mask, label, inside, record
-                    )
+        for result in results:
+            if writer.stats.positives >= n:
+                break
+            frames_used = result.frame + 1
+            writer.stats.rejected += result.rejected
+            if result.error:
+                writer.scene_errors.append(result.error)
+            empty = 0 if result.positives else empty + 1
+            if empty > MAX_EMPTY_FRAMES:
+                raise ValueError(f"{empty} world frames in a row gave no obstacle crop")
+            for (
+                stem,
+                fishy_image,
+                clean_image,
+                rail_mask,
+                label,
+                inside,
+                record,
+            ) in result.positives[: n - writer.stats.positives]:
+                writer.write_pair(stem, fishy_image, clean_image, rail_mask, label, inside, record)
             if writer.stats.positives >= n:
                 break
     finally:
-        if pool is not None:
-            pool.terminate()
+        results.close()
         _WORKER.clear()
     writer.stats.frames = frames_used
     return writer.finish(

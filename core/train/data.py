@@ -112,12 +112,15 @@ class PatchPools:
         masks: (N, S, S) uint8 {0, 1} their rail masks.
         negatives: (M, S, S, 3) uint8 non-railway images.
         description: what they are, for the card.
+        negative_sources: M source names ("photos", "procedural", "scenes", ...); empty if
+            unknown.
     """
 
     images: np.ndarray
     masks: np.ndarray
     negatives: np.ndarray
     description: dict[str, Any]
+    negative_sources: tuple[str, ...] = ()
 
 
 def _read_folder_crops(folder: Path, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -153,7 +156,7 @@ def prepare_patch_pools(
     Raises:
         ValueError: a configured folder holds no usable images.
     """
-    from core.io.images import write_npy
+    from core.io.images import write_npy, write_text
 
     folder = cache_dir("patchclass", _patch_data_key(config), root)
     crops_dir = folder / "crops"
@@ -162,21 +165,30 @@ def prepare_patch_pools(
         folder.mkdir(parents=True, exist_ok=True)
         if progress:
             progress({"phase": "data", "message": f"rendering {config.crops} rail crops"})
+        from core.data.parallel import default_workers
         from core.data.synth import write_world_crops
+        from core.world.negatives import negative_set
 
-        write_world_crops(crops_dir, config.crops, config.crops_seed, out=config.crop_size)
+        workers = default_workers()
+        write_world_crops(
+            crops_dir,
+            config.crops,
+            config.crops_seed,
+            out=config.crop_size,
+            max_per_frame=config.crops_per_scene,
+            workers=workers,
+        )
         if progress:
             progress({"phase": "data", "message": f"drawing {config.negatives} negatives"})
-        from core.world.negatives import default_negatives
-
-        source = default_negatives(
-            config.negatives_seed, image_folder=config.negatives_folder or None
-        )
-        rng = np.random.default_rng(config.negatives_seed)
-        negatives = np.stack(
-            [source.sample(rng, size=config.crop_size) for _ in range(config.negatives)]
+        negatives, sources = negative_set(
+            config.negatives_seed,
+            config.negatives,
+            size=config.crop_size,
+            image_folder=config.negatives_folder or None,
+            workers=workers,
         )
         write_npy(negatives_path, negatives)
+        write_text(folder / "negative_sources.json", json.dumps(sources) + "\n")
         _mark_complete(folder, _patch_data_key(config))
     images, masks = _read_folder_crops(crops_dir, config.crop_size)
     description = {
@@ -192,7 +204,18 @@ def prepare_patch_pools(
         masks = np.concatenate([masks, extra_masks])
         description["extra_positives"] = f"{len(extra_images)} from {config.positives_folder}"
     negatives = np.load(negatives_path, allow_pickle=False)
-    return PatchPools(images=images, masks=masks, negatives=negatives, description=description)
+    sources_path = folder / "negative_sources.json"
+    sources = tuple(json.loads(sources_path.read_text())) if sources_path.is_file() else ()
+    counts = {name: sources.count(name) for name in sorted(set(sources))}
+    if counts:
+        description["negative_sources"] = counts
+    return PatchPools(
+        images=images,
+        masks=masks,
+        negatives=negatives,
+        description=description,
+        negative_sources=sources,
+    )
 
 
 def _patch_data_key(config: PatchDataConfig) -> dict[str, Any]:
@@ -200,6 +223,7 @@ def _patch_data_key(config: PatchDataConfig) -> dict[str, Any]:
     return {
         "crops": config.crops,
         "crops_seed": config.crops_seed,
+        "crops_per_scene": config.crops_per_scene,
         "crop_size": config.crop_size,
         "negatives": config.negatives,
         "negatives_seed": config.negatives_seed,
@@ -308,12 +332,18 @@ def paste_cutouts(
     count: int,
     size_range: tuple[float, float],
     label: int | None = 0,
+    soft: float = 0.0,
 ) -> None:
     """Paste `count` random-shaped cut-outs of random negatives into `image`, in place.
 
     Each cut-out is centred on a random pixel of `anchor_mask` (so it overlaps the rails). Where
     it lands, `target` is set to `label` (None leaves the target alone, as for obstacles that
     must stay inside a proposed rail mask).
+
+    With probability `soft` a cut-out is composited the way FishyRails pastes obstacles (seed
+    §1.4): a Gaussian-feathered alpha (sigma 0.5-2.5 px) and, half of the time, half of the
+    brightness difference to the ground removed; it is labelled where alpha > 0.25, so faint,
+    blended object edges count as "not railway" too. Otherwise the cut-out has a hard edge.
 
     Shapes:
         image: (H, W, 3) uint8; target, anchor_mask: (H, W); negatives: (M, S, S, 3) uint8.
@@ -336,9 +366,54 @@ def paste_cutouts(
         top = int(np.clip(ys[k] - side_h // 2, 0, height - side_h))
         left = int(np.clip(xs[k] - side_w // 2, 0, width - side_w))
         region = image[top : top + side_h, left : left + side_w]
-        region[blob] = patch[blob]
+        covered = blob
+        if soft > 0 and rng.random() < soft:
+            covered = _blend_softly(region, patch, blob, rng)
+        else:
+            region[blob] = patch[blob]
         if label is not None:
-            target[top : top + side_h, left : left + side_w][blob] = label
+            target[top : top + side_h, left : left + side_w][covered] = label
+
+
+def greyed(image: np.ndarray, rails: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A negative turned grey and brought to the brightness of the rail pixels it stands in for.
+
+    Bundled photos and procedural clutter are colourful, but much of what lands on a track (a
+    grey car, a white shirt, a concrete block, a sheep) is grey. Without grey negatives the
+    network learns the shortcut "grey = railway, colourful = not" and calls a flat grey square on
+    the rails railway (``python -m core probe`` measures it). Texture stays untouched, so only
+    structure can tell these negatives from ballast. On the embedded world this made validation
+    worse (see the local_* recipes' comments): its own rails are often smooth and grey too.
+
+    Args:
+        image: (H, W, 3) uint8.
+        rails: (N, 3) uint8 rail pixels of the paired crop; N = 0 keeps the brightness.
+        rng: saturation kept ~ U(0, 0.3), brightness moved U(0.5, 1) of the way to the rails'.
+
+    Returns:
+        (H, W, 3) uint8.
+    """
+    x = image.astype(np.float32)
+    grey = x.mean(axis=2, keepdims=True)
+    x = grey + (x - grey) * rng.uniform(0.0, 0.3)
+    if len(rails):
+        x += rng.uniform(0.5, 1.0) * (float(rails.mean()) - float(x.mean()))
+    return np.clip(x + 0.5, 0, 255).astype(np.uint8)
+
+
+def _blend_softly(
+    region: np.ndarray, patch: np.ndarray, blob: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """Feathered, brightness-matched composite of `patch` over `region` (in place); its label."""
+    import cv2
+
+    alpha = cv2.GaussianBlur(blob.astype(np.float32), (0, 0), rng.uniform(0.5, 2.5))[..., None]
+    obj = patch.astype(np.float32)
+    if blob.any() and rng.random() < 0.5:
+        obj += (region[blob].mean() - obj[blob].mean()) / 2
+    mixed = alpha * obj + (1 - alpha) * region.astype(np.float32)
+    region[:] = np.clip(mixed + 0.5, 0, 255).astype(np.uint8)
+    return alpha[..., 0] > 0.25
 
 
 class PatchBatches:
@@ -378,12 +453,17 @@ class PatchBatches:
         window = (slice(top, top + side), slice(left, left + side))
         loss_mask = _resize(self.pools.masks[i][window], s, nearest=True)
         if rng.random() < self.sampling.negative_fraction:
-            negative = self.pools.negatives[int(rng.integers(len(self.pools.negatives)))]
+            n = int(rng.integers(len(self.pools.negatives)))
+            negative = self.pools.negatives[n]
             zoom = rng.uniform(1.0, self.sampling.negative_zoom)
             side_n = int(np.clip(round(s / zoom), 8, negative.shape[0]))
             ny = int(rng.integers(0, negative.shape[0] - side_n + 1))
             nx = int(rng.integers(0, negative.shape[1] - side_n + 1))
             image = _resize(negative[ny : ny + side_n, nx : nx + side_n], s).copy()
+            sources = self.pools.negative_sources
+            if (not sources or sources[n] != "scenes") and rng.random() < self.sampling.grey:
+                rails = self.pools.images[i][window][self.pools.masks[i][window] > 0]
+                image = greyed(image, rails, rng)
             target = np.zeros((s, s), np.uint8)
         else:
             image = _resize(self.pools.images[i][window], s).copy()
@@ -398,6 +478,7 @@ class PatchBatches:
                     rng,
                     count,
                     self.sampling.pasted_size,
+                    soft=self.sampling.pasted_soft,
                 )
         if rng.random() < self.augment.flip:
             image, target, loss_mask = image[:, ::-1], target[:, ::-1], loss_mask[:, ::-1]

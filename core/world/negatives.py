@@ -480,11 +480,15 @@ class MixedNegatives(NegativeSource):
         self.probabilities = w / w.sum()
 
     def sample(self, rng: np.random.Generator, size: int = 224) -> np.ndarray:
+        return self.sample_labelled(rng, size)[0]
+
+    def sample_labelled(self, rng: np.random.Generator, size: int = 224) -> tuple[np.ndarray, str]:
+        """One negative and the name of the source it came from."""
         source = self.sources[int(rng.choice(len(self.sources), p=self.probabilities))]
         out = source.sample(rng, size)
         if out.shape != (size, size, 3) or out.dtype != np.uint8:
             raise ValueError(f"negative source {source.name} returned {out.shape} {out.dtype}")
-        return out
+        return out, source.name
 
 
 def _renderer_available() -> bool:
@@ -497,8 +501,12 @@ def _renderer_available() -> bool:
 
 
 def default_negatives(
-    seed: int, image_folder: str | Path | None = None, *, with_scenes: bool = True
-) -> NegativeSource:
+    seed: int,
+    image_folder: str | Path | None = None,
+    *,
+    with_scenes: bool = True,
+    scene_pool: int = 64,
+) -> MixedNegatives:
     """The default negative mixture.
 
     Weights: bundled photos 0.3, procedural clutter 0.35, trackless scenes 0.35 (when the world
@@ -509,11 +517,12 @@ def default_negatives(
         seed: seed of the procedural obstacle bank used inside the clutter.
         image_folder: optional folder of real non-railway photographs.
         with_scenes: include trackless world scenes.
+        scene_pool: distinct trackless windows rendered before they are reused (SceneNegatives).
     """
     sources: list[NegativeSource] = [PhotoNegatives(), ProceduralNegatives(obstacle_seed=seed)]
     weights = [0.3, 0.35]
     if with_scenes and _renderer_available():
-        sources.append(SceneNegatives())
+        sources.append(SceneNegatives(pool_size=scene_pool))
         weights.append(0.35)
     if image_folder is not None:
         total = sum(weights)
@@ -521,3 +530,43 @@ def default_negatives(
         sources.append(FolderNegatives(image_folder))
         weights.append(0.5)
     return MixedNegatives(sources, weights)
+
+
+_SOURCES: dict[tuple, MixedNegatives] = {}  # one mixture per worker process and configuration
+
+
+def _negative_item(job: tuple[int, int, int, str, int]) -> tuple[np.ndarray, str]:
+    seed, index, size, folder, n = job
+    key = (seed, folder, n)
+    if key not in _SOURCES:
+        # scene_pool = n: every scene draw renders a new window, so no item depends on the
+        # draws before it and the set does not depend on how it was split among workers.
+        _SOURCES[key] = default_negatives(seed, folder or None, scene_pool=n)
+    from core.data.parallel import item_rng
+
+    return _SOURCES[key].sample_labelled(item_rng(seed, index), size)
+
+
+def negative_set(
+    seed: int, n: int, *, size: int = 224, image_folder: str | Path | None = None, workers: int = 1
+) -> tuple[np.ndarray, list[str]]:
+    """`n` negatives from `default_negatives`, item i drawn from its own generator (seed, i).
+
+    Returns:
+        (n, size, size, 3) uint8 images and the name of each one's source ("photos",
+        "procedural", "scenes", "folder"); identical for any number of `workers`.
+    """
+    from core.data.parallel import ordered_map
+
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    folder = str(image_folder) if image_folder else ""
+    jobs = ((int(seed), i, int(size), folder, int(n)) for i in range(n))
+    # Fresh mixtures for every call (forked workers inherit this dict): a scene pool filled by an
+    # earlier call would make later items depend on it.
+    _SOURCES.clear()
+    try:
+        images, sources = zip(*ordered_map(_negative_item, jobs, workers), strict=True)
+    finally:
+        _SOURCES.clear()
+    return np.stack(images), list(sources)

@@ -53,8 +53,11 @@ def test_fishy_and_crops_end_to_end(world, tmp_path, capsys):
     assert summary["positives"] == 2 and summary["clean"] == 2
     assert len(list(out.glob("f*_obstacle.png"))) == 2 and len(list(out.glob("c*.txt"))) == 2
     assert json.loads((out / "stats.json").read_text())["positives"] == 2
-    rc = main(["data", "crops", "--out", str(tmp_path / "crops"), "--n", "2", "--size", "640x360"])
-    assert rc == 0 and len(list((tmp_path / "crops").glob("w*_mask.png"))) == 2
+    crops = tmp_path / "crops"
+    args = ["--n", "2", "--size", "640x360", "--per-scene", "1", "--workers", "1"]
+    rc = main(["data", "crops", "--out", str(crops), *args])
+    assert rc == 0 and len(list(crops.glob("w*_mask.png"))) == 2
+    assert json.loads((crops / "stats.json").read_text())["frames"] == 2  # one crop per frame
 
 
 def test_missing_railsem19_is_a_clean_error(tmp_path, capsys):

@@ -198,3 +198,14 @@ def test_bench_writes_figures(tmp_path, weights):
     assert main(["bench", "--weights", str(weights), "--repeats", "1", "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
     assert figures["frame_score_s"] > 0 and figures["rss_peak_mb"] > 0
+
+
+def test_probe_cli_writes_a_score_per_colour(weights, data_dir, tmp_path, capsys):
+    out = tmp_path / "probe.json"
+    args = ["probe", "--weights", str(weights), "--data", str(data_dir), "--side", "16"]
+    assert main([*args, "--threads", "1", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["n_images"] == 3  # the three obstacle-free images
+    assert set(result["colours"]) >= {"white", "grey", "black", "red"}
+    assert all(0.0 <= v <= 1.0 for v in result["colours"].values())
+    assert "P(not railway)" in capsys.readouterr().out

@@ -98,6 +98,14 @@ def test_write_fishy_is_byte_identical(world, tmp_path):
     assert not cmp.diff_files and not cmp.left_only
 
 
+def test_write_fishy_with_two_workers_matches_one(world, tmp_path):
+    # Forked workers inherit the fake world; the files must not depend on the worker count.
+    synth.write_fishy(tmp_path / "one", 3, seed=9, size=(640, 360), bank=_bank())
+    synth.write_fishy(tmp_path / "two", 3, seed=9, size=(640, 360), bank=_bank(), workers=2)
+    cmp = filecmp.dircmp(tmp_path / "one", tmp_path / "two")
+    assert cmp.common and not cmp.diff_files and not cmp.left_only and not cmp.right_only
+
+
 def test_world_crops_and_synth_frames(world, tmp_path):
     paths = synth.write_world_crops(tmp_path / "crops", 4, seed=1, size=(640, 360))
     assert len(paths) == 4
@@ -108,6 +116,19 @@ def test_world_crops_and_synth_frames(world, tmp_path):
     record = json.loads((tmp_path / "frames" / "s000000.json").read_text())
     assert record["pairs"][0]["is_main"] and "scene" in record
     assert (tmp_path / "frames" / "s000001_mask.png").exists()
+
+
+def test_world_crops_do_not_depend_on_the_number_of_workers(tmp_path):
+    # Frame f is a pure function of (seed, f): two worker processes write the same files as one.
+    # The real renderer (workers cannot see a monkeypatch), at 32 px to stay fast.
+    kwargs = {"size": (640, 360), "max_per_frame": 1, "out": 32}
+    one = synth.write_world_crops(tmp_path / "one", 3, seed=4, **kwargs)
+    two = synth.write_world_crops(tmp_path / "two", 3, seed=4, workers=2, **kwargs)
+    assert [p.name for p in one] == [p.name for p in two]
+    # One crop per frame: three different frames.
+    assert len({p.name.split("_")[0] for p in one}) == 3
+    cmp = filecmp.dircmp(tmp_path / "one", tmp_path / "two")
+    assert not cmp.diff_files and not cmp.left_only and not cmp.right_only
 
 
 def test_make_demo_frame(world):

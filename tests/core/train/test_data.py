@@ -69,6 +69,32 @@ def test_paste_cutouts_in_place_and_label_none():
     assert not target.all()
 
 
+def test_soft_cutouts_are_feathered_and_labelled_where_they_show():
+    rng = np.random.default_rng(1)
+    image = np.zeros((64, 64, 3), np.uint8)
+    target = np.ones((64, 64), np.uint8)
+    negatives = np.full((1, 64, 64, 3), 200, np.uint8)
+    paste_cutouts(image, target, target.copy(), negatives, rng, 1, (0.4, 0.5), soft=1.0)
+    values = np.unique(image[..., 0])
+    # Feathered edge: grey levels between the ground (0) and the full cut-out, not two levels.
+    assert len(values) > 5
+    # Labelled 0 where the cut-out shows clearly; the faint outer halo keeps the rail label.
+    assert (image[target == 0, 0] > 0).all()
+    assert not target.all() and (image[target == 1, 0] < image[..., 0].max()).all()
+
+
+def test_greyed_negatives_lose_colour_and_take_the_rails_brightness():
+    rng = np.random.default_rng(0)
+    image = np.zeros((16, 16, 3), np.uint8)
+    image[..., 0] = 250  # saturated red, mean 83
+    rails = np.full((50, 3), 140, np.uint8)
+    out = data.greyed(image, rails, rng)
+    spread = out.astype(int).max(axis=2) - out.astype(int).min(axis=2)
+    assert spread.max() <= 0.3 * 250 + 1  # at most 30 % of the saturation is kept
+    assert abs(out.mean() - 140) < abs(image.mean() - 140) * 0.5 + 1
+    assert data.greyed(image, rails[:0], rng).mean() == pytest.approx(image.mean(), abs=1)
+
+
 def test_photometric_is_deterministic_and_keeps_shape():
     image = np.random.default_rng(1).integers(0, 256, (24, 24, 3), dtype=np.uint8)
     config = AugmentConfig(blur=1.0, noise=1.0, jpeg=1.0)
@@ -104,7 +130,7 @@ def test_railmask_batches_supervise_every_pixel_and_keep_obstacles_as_rail(frame
 def test_prepare_patch_pools_uses_the_cache(tmp_path, monkeypatch):
     calls = []
 
-    def fake_write_world_crops(out_dir, n, seed, *, out=224):
+    def fake_write_world_crops(out_dir, n, seed, *, out=224, max_per_frame=4, workers=1):
         from core.io.images import write_png
 
         calls.append(n)
@@ -116,9 +142,9 @@ def test_prepare_patch_pools_uses_the_cache(tmp_path, monkeypatch):
             write_png(out_dir / f"crop{i}_mask.png", mask)
         return []
 
-    class FakeNegatives:
-        def sample(self, rng, size=224):
-            return rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
+    def fake_negative_set(seed, n, *, size=224, image_folder=None, workers=1):
+        images = np.random.default_rng(seed).integers(0, 256, (n, size, size, 3), dtype=np.uint8)
+        return images, ["photos"] * (n - 1) + ["scenes"]
 
     import sys
     import types
@@ -126,7 +152,7 @@ def test_prepare_patch_pools_uses_the_cache(tmp_path, monkeypatch):
     synth = types.ModuleType("core.data.synth")
     synth.write_world_crops = fake_write_world_crops
     negatives = types.ModuleType("core.world.negatives")
-    negatives.default_negatives = lambda seed, image_folder=None: FakeNegatives()
+    negatives.negative_set = fake_negative_set
     monkeypatch.setitem(sys.modules, "core.data.synth", synth)
     monkeypatch.setitem(sys.modules, "core.world.negatives", negatives)
     from core.config import PatchDataConfig
@@ -137,3 +163,5 @@ def test_prepare_patch_pools_uses_the_cache(tmp_path, monkeypatch):
     assert calls == [3]
     assert pools.images.shape == (3, 32, 32, 3) and pools.negatives.shape == (2, 32, 32, 3)
     assert np.array_equal(pools.negatives, again.negatives)
+    assert again.negative_sources == ("photos", "scenes")
+    assert pools.description["negative_sources"] == {"photos": 1, "scenes": 1}

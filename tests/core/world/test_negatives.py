@@ -79,3 +79,14 @@ def test_folder_and_mixed(tmp_path):
     _valid(mixed.sample(np.random.default_rng(0), 32), 32)
     with pytest.raises(ValueError, match="weights"):
         neg.MixedNegatives([folder], [0.0])
+
+
+def test_negative_set_does_not_depend_on_the_number_of_workers():
+    one, sources = neg.negative_set(5, 6, size=32)
+    two, sources_two = neg.negative_set(5, 6, size=32, workers=2)
+    assert one.shape == (6, 32, 32, 3) and one.dtype == np.uint8
+    np.testing.assert_array_equal(one, two)
+    assert sources == sources_two and set(sources) <= {"photos", "procedural", "scenes"}
+    assert len({image.tobytes() for image in one}) == 6
+    with pytest.raises(ValueError, match="n must be"):
+        neg.negative_set(5, 0)
