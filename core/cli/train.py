@@ -113,6 +113,19 @@ def _build_model(recipe, seed: int):
     return create_model(recipe.model.name, **recipe.model.overrides)
 
 
+def _optimizer(model, train):
+    """The recipe's optimiser over all of the model's parameters (``[train]`` section)."""
+    from core.train.steps import make_optimizer
+
+    return make_optimizer(
+        model.parameters(),
+        train.optimizer,
+        lr=train.lr,
+        momentum=train.momentum,
+        weight_decay=train.weight_decay,
+    )
+
+
 def _fit(recipe, step, batches, run_dir: Path, sink, args):
     import hashlib
 
@@ -146,18 +159,12 @@ def _fit(recipe, step, batches, run_dir: Path, sink, args):
 def train_patchclass(recipe, run_dir: Path, sink, args) -> tuple[Any, dict[str, Any]]:
     """Train a local (PatchClass) net; validate on a held-out FishyRails set for (K, θ)."""
     from core.train.data import PatchBatches, prepare_patch_pools
-    from core.train.steps import PatchClassStep, make_optimizer
+    from core.train.steps import PatchClassStep
 
     train = recipe.train
     pools = prepare_patch_pools(recipe.data, progress=sink)
     model = _build_model(recipe, recipe.recipe.seed)
-    optimizer = make_optimizer(
-        model.parameters(),
-        train.optimizer,
-        lr=train.lr,
-        momentum=train.momentum,
-        weight_decay=train.weight_decay,
-    )
+    optimizer = _optimizer(model, train)
     step = PatchClassStep(model, optimizer, precision=train.precision)
     batches = PatchBatches(
         pools, recipe.sampling, recipe.augment, train.batch_size, recipe.recipe.seed
@@ -232,19 +239,13 @@ def validate_local(model, recipe, run_dir: Path, sink) -> tuple[dict, dict | Non
 def train_railmask(recipe, run_dir: Path, sink, args) -> tuple[Any, dict[str, Any]]:
     """Train the rail-mask proposer; the card holds the IoU on held-out synthetic frames."""
     from core.train.data import RailMaskBatches, prepare_frame_pool
-    from core.train.steps import RailMaskStep, make_optimizer
+    from core.train.steps import RailMaskStep
 
     train = recipe.train
     model = _build_model(recipe, recipe.recipe.seed)
     working_size = model.config.working_size
     pool = prepare_frame_pool(recipe.data, working_size, progress=sink)
-    optimizer = make_optimizer(
-        model.parameters(),
-        train.optimizer,
-        lr=train.lr,
-        momentum=train.momentum,
-        weight_decay=train.weight_decay,
-    )
+    optimizer = _optimizer(model, train)
     step = RailMaskStep(model, optimizer, precision=train.precision)
     batches = RailMaskBatches(
         pool,

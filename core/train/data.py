@@ -608,11 +608,8 @@ def prepare_frame_pool(
         if not validation:
             from core.world.negatives import default_negatives
 
-            try:
-                # Cut-outs for the track need objects and clutter, not whole (slow) scenes.
-                source = default_negatives(config.negatives_seed, with_scenes=False)
-            except TypeError:  # an older default_negatives without the option
-                source = default_negatives(config.negatives_seed)
+            # Cut-outs for the track need objects and clutter, not whole (slow) scenes.
+            source = default_negatives(config.negatives_seed, with_scenes=False)
             rng = np.random.default_rng(config.negatives_seed)
             negatives = np.stack([source.sample(rng, size=128) for _ in range(200)])
         write_npy(folder / "negatives.npy", negatives)
