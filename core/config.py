@@ -323,7 +323,9 @@ class PatchDataConfig:
         negatives: 224 px non-railway images in the negative pool.
         negatives_seed: seed for `core.world.negatives.default_negatives`.
         negatives_folder: optional folder of extra non-railway photos ("" for none).
-        positives_folder: optional folder-format set of real rail crops added to the positives.
+        positives_folder: optional folder-format set of real rail crops added to the positives;
+            where a crop has NAME_obstacle.png, its obstacle pixels on the rails are trained as
+            "not railway" (annotated obstacles, or a FishyRails set for an oracle run).
         val_fishy: FishyRails validation crops for the card's metrics and default (K, θ).
         val_seed: seed of the validation set; must differ from `crops_seed`.
     """

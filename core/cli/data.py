@@ -84,6 +84,13 @@ def register(subparsers) -> None:
     fishy.add_argument("--start", default="rs07500")
     fishy.add_argument("--end", default="rs08499")
     fishy.add_argument("--max-frames", type=_positive, default=None)
+    fishy.add_argument(
+        "--label-alpha",
+        type=float,
+        default=0.01,
+        help="label a pixel obstacle where the pasted alpha exceeds this (seed rule 0.01, which "
+        "includes the faint blurred rim; 0.5 labels what the eye sees as the object)",
+    )
     _add_workers(fishy)
     fishy.set_defaults(func=run, action="fishy")
 
@@ -121,6 +128,11 @@ def run(args: argparse.Namespace) -> int:
             )
             stats = {"crops": len(paths)}
     elif args.action == "fishy":
+        from core.data.fishyrails import PasteConfig
+
+        if not 0.0 <= args.label_alpha < 1.0:
+            raise ValueError(f"--label-alpha must be in [0, 1), got {args.label_alpha}")
+        config = PasteConfig(label_alpha=args.label_alpha)
         if args.railsem19 is not None:
             stats = synth.write_fishy_railsem19(
                 args.railsem19,
@@ -131,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
                 end=args.end,
                 obstacles_per_frame=args.obstacles_per_frame,
                 max_frames=args.max_frames,
+                config=config,
             ).to_json()
         else:
             if args.voc is not None:
@@ -146,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
                 obstacles_per_frame=args.obstacles_per_frame,
                 size=args.size,
                 bank=bank,
+                config=config,
                 workers=_workers(args),
             ).to_json()
     elif args.action == "preview":

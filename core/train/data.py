@@ -6,7 +6,9 @@ PatchClass samples follow the seed (spec §4.1), with augmentation added:
 - a *negative* is a sub-crop of a non-railway image; target 0 inside the rail mask of a paired
   rail crop (the network must call such content "not railway" exactly where rails would be);
 - optionally a *pasted* positive: cut-outs of negatives pasted inside a positive, labelled 0 there,
-  which teaches the boundary between track and a foreign object within one patch.
+  which teaches the boundary between track and a foreign object within one patch;
+- rail crops of a `positives_folder` may carry labelled obstacles (NAME_obstacle.png): those
+  pixels keep the loss and get target 0.
 
 Generated data (rail crops, the negative pool, rendered frames) is cached under
 ``.cache/railsight/<hash>/`` in the repository root; the hash covers the data config and the
@@ -109,7 +111,8 @@ class PatchPools:
 
     Attributes:
         images: (N, S, S, 3) uint8 rail crops (positives).
-        masks: (N, S, S) uint8 {0, 1} their rail masks.
+        masks: (N, S, S) uint8 labels: 0 no loss, 1 railway, 2 a labelled obstacle on the rails
+            (trained as "not railway"; only from a `positives_folder` with obstacle masks).
         negatives: (M, S, S, 3) uint8 non-railway images.
         description: what they are, for the card.
         negative_sources: M source names ("photos", "procedural", "scenes", ...); empty if
@@ -124,8 +127,16 @@ class PatchPools:
 
 
 def _read_folder_crops(folder: Path, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The NAME.png + NAME_mask.png pairs of a folder, resized to `size`.
+
+    Returns:
+        (N, size, size, 3) uint8 images and (N, size, size) uint8 labels: 0 no loss, 1 railway,
+        2 a labelled obstacle on the rails (NAME_obstacle.png where present, inside the rail
+        mask), trained as "not railway".
+    """
     import cv2
 
+    from core.data.fishyrails import OBSTACLE_LABEL, RAIL_LABEL
     from core.io.images import list_images, read_image, read_mask
 
     images, masks = [], []
@@ -134,7 +145,12 @@ def _read_folder_crops(folder: Path, size: int) -> tuple[np.ndarray, np.ndarray]
         if not mask_path.is_file():
             continue
         image = read_image(path)
-        mask = read_mask(mask_path, expected_shape=image.shape[:2])
+        mask = (read_mask(mask_path, expected_shape=image.shape[:2]) > 0).astype(np.uint8)
+        mask *= RAIL_LABEL
+        obstacle_path = path.with_name(f"{path.stem}_obstacle.png")
+        if obstacle_path.is_file():
+            obstacle = read_mask(obstacle_path, expected_shape=image.shape[:2]) > 0
+            mask[obstacle & (mask > 0)] = OBSTACLE_LABEL
         if image.shape[:2] != (size, size):
             image = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
             mask = cv2.resize(mask, (size, size), interpolation=cv2.INTER_NEAREST)
@@ -451,7 +467,9 @@ class PatchBatches:
         side = int(np.clip(round(s * np.exp(rng.uniform(-jitter, jitter))), 8, crop_side))
         top, left = _window(rng, self.pools.masks[i], side)
         window = (slice(top, top + side), slice(left, left + side))
-        loss_mask = _resize(self.pools.masks[i][window], s, nearest=True)
+        labels = _resize(self.pools.masks[i][window], s, nearest=True)
+        # Labels: 0 no loss, 1 railway, 2 a labelled obstacle on the rails (loss, target 0).
+        loss_mask = (labels > 0).astype(np.uint8)
         if rng.random() < self.sampling.negative_fraction:
             n = int(rng.integers(len(self.pools.negatives)))
             negative = self.pools.negatives[n]
@@ -467,7 +485,7 @@ class PatchBatches:
             target = np.zeros((s, s), np.uint8)
         else:
             image = _resize(self.pools.images[i][window], s).copy()
-            target = loss_mask.copy()
+            target = (labels == 1).astype(np.uint8)
             if rng.random() < self.sampling.pasted_fraction:
                 count = int(rng.integers(1, self.sampling.pasted_max + 1))
                 paste_cutouts(

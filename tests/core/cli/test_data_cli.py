@@ -60,6 +60,25 @@ def test_fishy_and_crops_end_to_end(world, tmp_path, capsys):
     assert json.loads((crops / "stats.json").read_text())["frames"] == 2  # one crop per frame
 
 
+def test_label_alpha_labels_only_the_visible_object(world, tmp_path):
+    from core.io.images import read_mask
+
+    args = ["--n", "2", "--seed", "4", "--size", "640x360", "--workers", "1"]
+    loose, tight = tmp_path / "loose", tmp_path / "tight"
+    assert main(["data", "fishy", "--out", str(loose), *args]) == 0
+    assert main(["data", "fishy", "--out", str(tight), *args, "--label-alpha", "0.5"]) == 0
+    same = [  # a tighter label can reject a paste and redraw it; compare the unchanged ones
+        p.name.replace(".png", "_obstacle.png")
+        for p in loose.glob("f*[0-9].png")
+        if (tight / p.name).is_file() and p.read_bytes() == (tight / p.name).read_bytes()
+    ]
+    assert same
+    for name in same:
+        a, b = read_mask(loose / name) > 0, read_mask(tight / name) > 0
+        assert b.any() and not (b & ~a).any() and b.sum() < a.sum()  # a strict subset
+    assert main(["data", "fishy", "--out", str(tmp_path / "x"), *args, "--label-alpha", "1"]) == 2
+
+
 def test_missing_railsem19_is_a_clean_error(tmp_path, capsys):
     rc = main(["data", "crops", "--railsem19", str(tmp_path / "nope"), "--out", str(tmp_path)])
     assert rc == 2 and "RailSem19" in capsys.readouterr().err

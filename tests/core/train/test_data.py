@@ -95,6 +95,33 @@ def test_greyed_negatives_lose_colour_and_take_the_rails_brightness():
     assert data.greyed(image, rails[:0], rng).mean() == pytest.approx(image.mean(), abs=1)
 
 
+def test_labelled_obstacles_of_a_positives_folder_are_trained_as_not_railway(tmp_path):
+    from core.io.images import write_png
+    from core.train.data import PatchPools, _read_folder_crops
+
+    image = np.full((32, 32, 3), 90, np.uint8)
+    rails = np.zeros((32, 32), np.uint8)
+    rails[:, 8:24] = 1
+    obstacle = np.zeros((32, 32), np.uint8)
+    obstacle[10:20, 0:32] = 1  # sticks out of the rails: only its on-rail part counts
+    write_png(tmp_path / "a.png", image)
+    write_png(tmp_path / "a_mask.png", rails)
+    write_png(tmp_path / "a_obstacle.png", obstacle)
+    write_png(tmp_path / "b.png", image)  # no obstacle mask: a plain positive
+    write_png(tmp_path / "b_mask.png", rails)
+    images, masks = _read_folder_crops(tmp_path, 32)
+    assert images.shape == (2, 32, 32, 3)
+    assert set(np.unique(masks[0])) == {0, 1, 2} and set(np.unique(masks[1])) == {0, 1}
+    assert (masks[0][10:20, 8:24] == 2).all() and (masks[0][10:20, :8] == 0).all()
+    pools = PatchPools(images[:1], masks[:1], images[:1], {"fake": True})
+    sampling = PatchSamplingConfig(sub_crop=32, scale_jitter=0.0, negative_fraction=0.0)
+    _, target, loss_mask = PatchBatches(pools, sampling, NO_AUGMENT, 1, 0).sample(
+        np.random.default_rng(0)
+    )
+    assert np.array_equal(loss_mask, rails)
+    assert np.array_equal(target, rails * (1 - obstacle))
+
+
 def test_photometric_is_deterministic_and_keeps_shape():
     image = np.random.default_rng(1).integers(0, 256, (24, 24, 3), dtype=np.uint8)
     config = AugmentConfig(blur=1.0, noise=1.0, jpeg=1.0)
