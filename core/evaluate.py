@@ -14,6 +14,9 @@ The protocol is the seed's (§7.4-7.6) with its bugs fixed (§12 items 19-24):
 - Every image is evaluated (the seed stopped after 4001).
 - Full frames (> 512 px) are scored in crops along the track; rail pixels no crop reaches keep
   score 0 and still count (as "railway"), so a detector is not rewarded for missing the far field.
+- Beyond the seed: where the folder has the ``index.json`` that `python -m core data fishy`
+  writes, the report also counts the obstacle crops found at the default setting per obstacle
+  group and category (``by_obstacle``), to show *which* obstacles a detector misses.
 """
 
 from __future__ import annotations
@@ -308,7 +311,57 @@ def evaluate_folder(
         progress=progress,
     )
     report["data"] = str(data_dir)
+    index = _fishy_index(Path(data_dir))
+    if index:
+        breakdown = hits_by_obstacle(report["per_image"], index)
+        if breakdown["group"]:
+            report["by_obstacle"] = breakdown
     return report
+
+
+def hits_by_obstacle(
+    per_image: Sequence[dict[str, Any]], index: Sequence[dict[str, Any]]
+) -> dict[str, dict[str, dict[str, int]]]:
+    """Obstacle crops found (TP at the default setting) per FishyRails group and category.
+
+    Args:
+        per_image: a report's ``per_image`` entries (``name``, ``has_obstacle``, ``correct``).
+        index: FishyRails ``index.json`` records (``fishy`` = the obstacle crop's name, ``group``,
+            ``category``); records without them, and images without a record, are left out.
+
+    Returns:
+        ``{"group": {name: {"n": crops, "found": hits}}, "category": {...}}``, names sorted.
+    """
+    records = {
+        r["fishy"]: r
+        for r in index
+        if isinstance(r, dict) and isinstance(r.get("fishy"), str) and "category" in r
+    }
+    counts: dict[str, dict[str, dict[str, int]]] = {"group": {}, "category": {}}
+    for entry in per_image:
+        record = records.get(entry["name"])
+        if record is None or not entry["has_obstacle"]:
+            continue
+        for level in ("group", "category"):
+            key = str(record.get(level, "?"))
+            cell = counts[level].setdefault(key, {"n": 0, "found": 0})
+            cell["n"] += 1
+            cell["found"] += int(bool(entry["correct"]))
+    return {level: dict(sorted(cells.items())) for level, cells in counts.items()}
+
+
+def _fishy_index(data_dir: Path) -> list[dict[str, Any]] | None:
+    """The folder's FishyRails index.json records, or None when absent or not a record list."""
+    import json
+
+    path = data_dir / "index.json"
+    if not path.is_file():
+        return None
+    try:
+        records = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None  # an optional extra: a broken index must not cost the evaluation
+    return records if isinstance(records, list) else None
 
 
 def best_setting(report: dict[str, Any]) -> tuple[int, float]:

@@ -903,7 +903,29 @@ def evaluation_results() -> None:
         # Categorical axes: the K grid (7, 11, 15, ...) is not evenly spaced.
         heat.update_layout(height=420, xaxis_type="category", yaxis_type="category")
         grid_col.plotly_chart(heat, width="stretch")
+    obstacles_found(report)
     worst_misses(report, data_dir)
+
+
+def obstacles_found(report: dict[str, Any]) -> None:
+    """Which obstacle kinds the default setting finds (FishyRails sets with an index.json)."""
+    categories = (report.get("by_obstacle") or {}).get("category") or {}
+    if not categories:
+        return
+    st.subheader("Obstacles found at the default setting, by kind")
+    rows = sorted(  # the most often missed kinds first
+        (
+            {"obstacle": k, "found": c["found"], "of": c["n"], "rate": c["found"] / max(c["n"], 1)}
+            for k, c in categories.items()
+        ),
+        key=lambda row: row["rate"],
+    )
+    st.dataframe(
+        rows,
+        hide_index=True,
+        width="stretch",
+        column_config={"rate": st.column_config.ProgressColumn("rate", min_value=0, max_value=1)},
+    )
 
 
 def _miss_order(entry: dict[str, Any]) -> tuple[int, float]:

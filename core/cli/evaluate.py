@@ -75,20 +75,22 @@ def _fmt(value) -> str:
 def summary(report: dict) -> str:
     """A few human-readable lines of a report."""
     counts = report["counts_default"]
-    return "\n".join(
-        [
-            f"weights {report['weights']}  data {report['data']}  gt {report['gt']}",
-            f"images {report['n']}  positives {report['n_pos']}  "
-            f"obstacle pixels {report['pixels']['obstacle']}",
-            f"pixel AUROC {_fmt(report['auroc'])}  AP {_fmt(report['ap'])}  "
-            f"FPR@95%TPR {_fmt(report['fpr95'])}",
-            f"F1 at default K_d={report['k']} θ={report['theta']:.2f}: "
-            f"{report['f1_default']:.4f}  (TP {counts['tp']} FP {counts['fp']} "
-            f"FN {counts['fn']} TN {counts['tn']})",
-            f"best F1 {report['f1_best']:.4f} at K_d={report['k_best']} "
-            f"θ={report['theta_best']:.2f}",
-        ]
-    )
+    lines = [
+        f"weights {report['weights']}  data {report['data']}  gt {report['gt']}",
+        f"images {report['n']}  positives {report['n_pos']}  "
+        f"obstacle pixels {report['pixels']['obstacle']}",
+        f"pixel AUROC {_fmt(report['auroc'])}  AP {_fmt(report['ap'])}  "
+        f"FPR@95%TPR {_fmt(report['fpr95'])}",
+        f"F1 at default K_d={report['k']} θ={report['theta']:.2f}: "
+        f"{report['f1_default']:.4f}  (TP {counts['tp']} FP {counts['fp']} "
+        f"FN {counts['fn']} TN {counts['tn']})",
+        f"best F1 {report['f1_best']:.4f} at K_d={report['k_best']} θ={report['theta_best']:.2f}",
+    ]
+    groups = report.get("by_obstacle", {}).get("group", {})
+    if groups:
+        found = ", ".join(f"{name} {c['found']}/{c['n']}" for name, c in groups.items())
+        lines.append(f"obstacles found at default: {found}")
+    return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:

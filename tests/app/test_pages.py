@@ -253,6 +253,10 @@ def test_evaluate_shows_a_report(app_env):
         ],
         "weights": "local_rf21",
         "data": str(folder),
+        "by_obstacle": {
+            "group": {"animals": {"n": 1, "found": 0}},
+            "category": {"cat": {"n": 1, "found": 0}},
+        },
     }
     at = _app("pages/evaluate.py")
     at.text_input(key="eval_dataset").input("tiny").run()
@@ -263,6 +267,7 @@ def test_evaluate_shows_a_report(app_env):
     _assert_clean(at)
     assert _metric(at, "Pixel AUROC") == "0.900"
     assert len(at.get("plotly_chart")) == 2
+    assert len(at.dataframe) == 1 and list(at.dataframe[0].value["obstacle"]) == ["cat"]
     # The missed obstacle (s0) and the false alarm (s2); the correctly quiet s1 is not a miss.
     assert len(at.image) == 2
     assert at.image[0].captions[0].startswith("s0: missed")

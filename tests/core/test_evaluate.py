@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 
@@ -8,6 +10,7 @@ from core.evaluate import (
     best_setting,
     evaluate_folder,
     evaluate_samples,
+    hits_by_obstacle,
 )
 from core.io.images import write_npy
 
@@ -106,6 +109,48 @@ def test_evaluate_folder_with_precomputed_scores(tmp_path):
     report = evaluate_folder(PrecomputedScores(scores, oracle.card), data)
     assert report["data"] == str(data)
     assert report["f1_default"] == pytest.approx(6 / 7) and report["auroc"] == pytest.approx(1.0)
+
+
+def test_hits_by_obstacle_counts_found_crops_per_group_and_category():
+    per_image = [
+        {"name": "f1", "has_obstacle": True, "correct": True},
+        {"name": "f2", "has_obstacle": True, "correct": False},
+        {"name": "f3", "has_obstacle": True, "correct": True},
+        {"name": "c1", "has_obstacle": False, "correct": True},  # a clean twin: not counted
+        {"name": "f9", "has_obstacle": True, "correct": True},  # no record: not counted
+    ]
+    index = [
+        {"fishy": "f1", "group": "animals", "category": "cow"},
+        {"fishy": "f2", "group": "animals", "category": "cat"},
+        {"fishy": "f3", "group": "humans", "category": "person"},
+        {"fishy": "c1", "group": "humans", "category": "person"},
+        "not a record",
+    ]
+    assert hits_by_obstacle(per_image, index) == {
+        "group": {"animals": {"n": 2, "found": 1}, "humans": {"n": 1, "found": 1}},
+        "category": {
+            "cat": {"n": 1, "found": 0},
+            "cow": {"n": 1, "found": 1},
+            "person": {"n": 1, "found": 1},
+        },
+    }
+
+
+def test_evaluate_folder_breaks_hits_down_by_obstacle_when_indexed(tmp_path):
+    from core.cli.evaluate import summary
+    from core.io.images import write_text
+
+    oracle = OracleScores()
+    for sample in make_samples():
+        write_sample(tmp_path, sample)
+    assert "by_obstacle" not in evaluate_folder(oracle, tmp_path)
+    write_text(tmp_path / "index.json", "{broken")
+    assert "by_obstacle" not in evaluate_folder(oracle, tmp_path)  # optional: never fatal
+    index = [{"fishy": f"pos{i}", "group": "objects", "category": "crate"} for i in range(3)]
+    write_text(tmp_path / "index.json", json.dumps(index))
+    report = evaluate_folder(oracle, tmp_path)
+    assert report["by_obstacle"]["group"] == {"objects": {"n": 3, "found": 3}}
+    assert "obstacles found at default: objects 3/3" in summary(report)
 
 
 def test_precomputed_scores_must_match_the_image(tmp_path):
