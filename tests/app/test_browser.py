@@ -2,8 +2,10 @@
 
 Starts ``streamlit run app.py`` on a free port, uploads a 1920x1080 JPEG and its rail mask, draws
 a correction on the mask canvas, moves theta and checks that the overlay image changed, then opens
-the Teach and Evaluate pages (running a small evaluation). A screenshot of every page goes to
-docs/screenshots/. Skipped where /usr/bin/chromium is missing.
+the Teach and Evaluate pages (running a small evaluation). A screenshot of every page goes to a
+temporary folder, or to the folder RAILSIGHT_SCREENSHOTS names (set it to docs/screenshots to
+refresh the ones in the docs), so a test run leaves the tracked tree alone. Skipped where
+/usr/bin/chromium is missing.
 
 The server uses the shipped weights when they exist (nicer screenshots) and untrained stub weights
 otherwise (tests/app/stub_server.py), so the test does not wait for training.
@@ -15,6 +17,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
 from collections.abc import Iterator
@@ -26,7 +29,10 @@ import pytest
 from stubs import ROOT, png_bytes
 
 CHROMIUM = Path("/usr/bin/chromium")
-SCREENSHOTS = ROOT / "docs" / "screenshots"
+SCREENSHOTS = Path(
+    os.environ.get("RAILSIGHT_SCREENSHOTS")
+    or Path(tempfile.gettempdir()) / "railsight-screenshots"
+)
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--disable-gpu",
