@@ -145,12 +145,12 @@ def _read_folder_crops(folder: Path, size: int) -> tuple[np.ndarray, np.ndarray]
         if not mask_path.is_file():
             continue
         image = read_image(path)
-        mask = (read_mask(mask_path, expected_shape=image.shape[:2]) > 0).astype(np.uint8)
-        mask *= RAIL_LABEL
+        rails = read_mask(mask_path, expected_shape=image.shape[:2]) > 0
+        mask = np.where(rails, RAIL_LABEL, 0).astype(np.uint8)
         obstacle_path = path.with_name(f"{path.stem}_obstacle.png")
         if obstacle_path.is_file():
             obstacle = read_mask(obstacle_path, expected_shape=image.shape[:2]) > 0
-            mask[obstacle & (mask > 0)] = OBSTACLE_LABEL
+            mask[obstacle & rails] = OBSTACLE_LABEL
         if image.shape[:2] != (size, size):
             image = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
             mask = cv2.resize(mask, (size, size), interpolation=cv2.INTER_NEAREST)
