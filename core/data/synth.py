@@ -497,8 +497,6 @@ def write_fishy(
     frames_used, empty = 0, 0
     try:
         for result in results:
-            if writer.stats.positives >= n:
-                break
             frames_used = result.frame + 1
             writer.stats.rejected += result.rejected
             if result.error:
