@@ -338,6 +338,10 @@ class PatchDataConfig:
     negatives_seed: int = 2000
     negatives_folder: str = ""
     positives_folder: str = ""
+    objects: int = 0
+    objects_seed: int = 3000
+    objects_bank: int = 300
+    objects_groups: tuple[str, ...] = ()
     val_fishy: int = 120
     val_seed: int = 900_000
 
@@ -348,6 +352,15 @@ class PatchDataConfig:
             raise ValueError("data.crops and data.negatives must be >= 1")
         if self.crops_per_scene < 1:
             raise ValueError("data.crops_per_scene must be >= 1")
+        if self.objects < 0 or self.objects_bank < 1:
+            raise ValueError("data.objects must be >= 0 and data.objects_bank >= 1")
+        if self.objects and self.objects_seed == self.val_seed:
+            raise ValueError("data.objects_seed must differ from data.val_seed (held-out)")
+        from core.world.obstacles import GROUPS
+
+        unknown = sorted(set(self.objects_groups) - set(GROUPS))
+        if unknown:
+            raise ValueError(f"data.objects_groups: unknown {unknown}; known: {list(GROUPS)}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -370,6 +383,11 @@ class PatchSamplingConfig:
         grey: probability that a photo or clutter negative is desaturated and brought to the
             brightness of the rails it stands in for (`core.train.data.greyed`); trackless
             scenes are left alone (their grey ground would turn into ballast look-alikes).
+        object_fraction: probability that a sample is one of the `data.objects` crops (a pasted
+            procedural obstacle, trained as "not railway"), windowed around the obstacle; the
+            other samples are negatives or positives as `negative_fraction` says.
+        negative_kinds: sources of the negative pool that are drawn ("photos", "procedural",
+            "scenes", "folder"; empty = all).
     """
 
     sub_crop: int = 112
@@ -381,10 +399,14 @@ class PatchSamplingConfig:
     pasted_size: tuple[float, float] = (0.1, 0.4)
     pasted_soft: float = 0.0
     grey: float = 0.0
+    object_fraction: float = 0.0
+    negative_kinds: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.pasted_soft <= 1.0 or not 0.0 <= self.grey <= 1.0:
             raise ValueError("sampling.pasted_soft and grey are probabilities in [0, 1]")
+        if not 0.0 <= self.object_fraction <= 1.0:
+            raise ValueError("sampling.object_fraction is a probability in [0, 1]")
         if self.sub_crop < 16 or self.sub_crop % 4:
             raise ValueError(
                 f"sampling.sub_crop must be a multiple of 4, >= 16, got {self.sub_crop}"

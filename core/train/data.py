@@ -8,7 +8,13 @@ PatchClass samples follow the seed (spec §4.1), with augmentation added:
 - optionally a *pasted* positive: cut-outs of negatives pasted inside a positive, labelled 0 there,
   which teaches the boundary between track and a foreign object within one patch;
 - rail crops of a `positives_folder` may carry labelled obstacles (NAME_obstacle.png): those
-  pixels keep the loss and get target 0.
+  pixels keep the loss and get target 0;
+- optionally an *object* positive (`data.objects`, `sampling.object_fraction`): a rail crop with a
+  procedural obstacle pasted exactly as FishyRails pastes one (seed §1.4: scale from the rail
+  distance, brightness matching, zoom and depth blur, noise, soft edges), windowed around it; the
+  obstacle's pixels get target 0 wherever they are. These are synthetic anomalies (outlier
+  exposure), not part of the paper's method; the bank is drawn from its own seed, and
+  `data.objects_groups` can leave groups out so that what is found of them is found unseen.
 
 Generated data (rail crops, the negative pool, rendered frames) is cached under
 ``.cache/railsight/<hash>/`` in the repository root; the hash covers the data config and the
@@ -24,7 +30,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -117,6 +123,9 @@ class PatchPools:
         description: what they are, for the card.
         negative_sources: M source names ("photos", "procedural", "scenes", ...); empty if
             unknown.
+        object_images: (K, S, S, 3) uint8 rail crops with a pasted procedural obstacle (K may be
+            0).
+        object_masks: (K, S, S) uint8 labels: 0 no loss, 1 railway, 2 obstacle (anywhere).
     """
 
     images: np.ndarray
@@ -124,15 +133,25 @@ class PatchPools:
     negatives: np.ndarray
     description: dict[str, Any]
     negative_sources: tuple[str, ...] = ()
+    object_images: np.ndarray = field(default_factory=lambda: np.zeros((0, 1, 1, 3), np.uint8))
+    object_masks: np.ndarray = field(default_factory=lambda: np.zeros((0, 1, 1), np.uint8))
 
 
-def _read_folder_crops(folder: Path, size: int) -> tuple[np.ndarray, np.ndarray]:
+def _read_folder_crops(
+    folder: Path, size: int, *, whole_obstacles: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """The NAME.png + NAME_mask.png pairs of a folder, resized to `size`.
+
+    Args:
+        folder: a folder-format set (NAME.png, NAME_mask.png, optional NAME_obstacle.png).
+        size: side the crops are resized to, px.
+        whole_obstacles: label an obstacle's pixels off the rails too and read only the crops
+            that have one (for pasted synthetic obstacles, which are "not railway" everywhere);
+            by default only annotated obstacle pixels inside the rail mask are labelled.
 
     Returns:
         (N, size, size, 3) uint8 images and (N, size, size) uint8 labels: 0 no loss, 1 railway,
-        2 a labelled obstacle on the rails (NAME_obstacle.png where present, inside the rail
-        mask), trained as "not railway".
+        2 a labelled obstacle (NAME_obstacle.png where present), trained as "not railway".
     """
     import cv2
 
@@ -150,7 +169,9 @@ def _read_folder_crops(folder: Path, size: int) -> tuple[np.ndarray, np.ndarray]
         obstacle_path = path.with_name(f"{path.stem}_obstacle.png")
         if obstacle_path.is_file():
             obstacle = read_mask(obstacle_path, expected_shape=image.shape[:2]) > 0
-            mask[obstacle & rails] = OBSTACLE_LABEL
+            mask[obstacle if whole_obstacles else obstacle & rails] = OBSTACLE_LABEL
+        elif whole_obstacles:
+            continue
         if image.shape[:2] != (size, size):
             image = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
             mask = cv2.resize(mask, (size, size), interpolation=cv2.INTER_NEAREST)
@@ -219,6 +240,17 @@ def prepare_patch_pools(
         images = np.concatenate([images, extra_images])
         masks = np.concatenate([masks, extra_masks])
         description["extra_positives"] = f"{len(extra_images)} from {config.positives_folder}"
+    object_images = np.zeros((0, config.crop_size, config.crop_size, 3), np.uint8)
+    object_masks = np.zeros((0, config.crop_size, config.crop_size), np.uint8)
+    if config.objects:
+        object_images, object_masks = _read_folder_crops(
+            _object_crops(config, root, progress), config.crop_size, whole_obstacles=True
+        )
+        groups = ", ".join(config.objects_groups) if config.objects_groups else "all groups"
+        description["objects"] = (
+            f"{len(object_images)} rail crops with a pasted procedural obstacle ({groups}; "
+            f"bank of {config.objects_bank}, seed {config.objects_seed})"
+        )
     negatives = np.load(negatives_path, allow_pickle=False)
     sources_path = folder / "negative_sources.json"
     sources = tuple(json.loads(sources_path.read_text())) if sources_path.is_file() else ()
@@ -231,7 +263,57 @@ def prepare_patch_pools(
         negatives=negatives,
         description=description,
         negative_sources=sources,
+        object_images=object_images,
+        object_masks=object_masks,
     )
+
+
+def object_bank(config: PatchDataConfig):
+    """The procedural obstacles of `data.objects`: `objects_bank` cut-outs, `objects_groups` only.
+
+    Raises:
+        ValueError: the groups keep no cut-out.
+    """
+    from core.world.obstacles import ObstacleBank
+
+    drawn = ObstacleBank.procedural(config.objects_seed, config.objects_bank)
+    groups = set(config.objects_groups) or set(drawn.groups)
+    kept = [obstacle for obstacle in drawn if obstacle.group in groups]
+    if not kept:
+        raise ValueError(f"data.objects_groups {sorted(groups)} keep none of the cut-outs")
+    return ObstacleBank(kept)
+
+
+def _object_crops(config: PatchDataConfig, root: Path | None, progress: Progress | None) -> Path:
+    """The folder of `data.objects` crops, generated on first use.
+
+    They have a cache entry of their own, so changing them does not re-render the positives.
+    """
+    key = {
+        "objects": config.objects,
+        "objects_seed": config.objects_seed,
+        "objects_bank": config.objects_bank,
+        "objects_groups": list(config.objects_groups),
+        "crop_size": config.crop_size,
+    }
+    folder = cache_dir("patchobjects", key, root)
+    if not _is_complete(folder):
+        from core.data.parallel import default_workers
+        from core.data.synth import write_fishy
+
+        if progress:
+            progress({"phase": "data", "message": f"pasting {config.objects} obstacles"})
+        # World frames from objects_seed + 1: neither the positives' frames nor the bank's seed.
+        write_fishy(
+            folder / "crops",
+            config.objects,
+            config.objects_seed + 1,
+            out=config.crop_size,
+            bank=object_bank(config),
+            workers=default_workers(),
+        )
+        _mark_complete(folder, key)
+    return folder / "crops"
 
 
 def _patch_data_key(config: PatchDataConfig) -> dict[str, Any]:
@@ -457,13 +539,35 @@ class PatchBatches:
         self.augment = augment
         self.batch_size = batch_size
         self.seed = seed
+        self.negative_ids = np.arange(len(pools.negatives))
+        if sampling.negative_kinds:
+            kinds = np.asarray(pools.negative_sources)
+            if len(kinds) != len(pools.negatives):
+                raise ValueError("sampling.negative_kinds needs the negative pool's sources")
+            self.negative_ids = np.flatnonzero(np.isin(kinds, sampling.negative_kinds))
+            if not len(self.negative_ids):
+                raise ValueError(
+                    f"sampling.negative_kinds {list(sampling.negative_kinds)} keep no negative; "
+                    f"the pool has {sorted(set(pools.negative_sources))}"
+                )
 
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One (image, target, loss_mask) triple: (s, s, 3) uint8, (s, s) uint8, (s, s) uint8."""
         s = self.sampling.sub_crop
         crop_side = self.pools.images.shape[1]
-        i = int(rng.integers(len(self.pools.images)))
         jitter = np.log1p(self.sampling.scale_jitter)
+        # No draw at all without object crops: recipes without them keep their random stream.
+        if len(self.pools.object_images) and rng.random() < self.sampling.object_fraction:
+            # An object positive: the window is centred near the obstacle, so it is in view.
+            k = int(rng.integers(len(self.pools.object_images)))
+            side = int(np.clip(round(s * np.exp(rng.uniform(-jitter, jitter))), 8, crop_side))
+            object_labels = self.pools.object_masks[k]
+            top, left = _window(rng, object_labels == 2, side)
+            window = (slice(top, top + side), slice(left, left + side))
+            labels = _resize(object_labels[window], s, nearest=True)
+            image = _resize(self.pools.object_images[k][window], s).copy()
+            return self._finish(image, (labels == 1).astype(np.uint8), labels > 0, rng)
+        i = int(rng.integers(len(self.pools.images)))
         side = int(np.clip(round(s * np.exp(rng.uniform(-jitter, jitter))), 8, crop_side))
         top, left = _window(rng, self.pools.masks[i], side)
         window = (slice(top, top + side), slice(left, left + side))
@@ -471,7 +575,7 @@ class PatchBatches:
         # Labels: 0 no loss, 1 railway, 2 a labelled obstacle on the rails (loss, target 0).
         loss_mask = (labels > 0).astype(np.uint8)
         if rng.random() < self.sampling.negative_fraction:
-            n = int(rng.integers(len(self.pools.negatives)))
+            n = int(self.negative_ids[rng.integers(len(self.negative_ids))])
             negative = self.pools.negatives[n]
             zoom = rng.uniform(1.0, self.sampling.negative_zoom)
             side_n = int(np.clip(round(s / zoom), 8, negative.shape[0]))
@@ -498,6 +602,13 @@ class PatchBatches:
                     self.sampling.pasted_size,
                     soft=self.sampling.pasted_soft,
                 )
+        return self._finish(image, target, loss_mask, rng)
+
+    def _finish(
+        self, image: np.ndarray, target: np.ndarray, loss_mask: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Flip and photometric augmentation, alike for every kind of sample."""
+        loss_mask = loss_mask.astype(np.uint8)
         if rng.random() < self.augment.flip:
             image, target, loss_mask = image[:, ::-1], target[:, ::-1], loss_mask[:, ::-1]
         return photometric(image, rng, self.augment), target, loss_mask

@@ -27,7 +27,17 @@ def fake_pools(config, **kwargs):
     masks = np.zeros((3, 64, 64), np.uint8)
     masks[:, :, 16:48] = 1
     negatives = rng.integers(0, 256, (3, 64, 64, 3), dtype=np.uint8)
-    return PatchPools(images, masks, negatives, {"positives": "fake"})
+    object_masks = masks[:1].copy()
+    object_masks[:, 20:30, 10:40] = 2  # a pasted obstacle (local_rf21 trains on them)
+    return PatchPools(
+        images,
+        masks,
+        negatives,
+        {"positives": "fake"},
+        ("procedural", "scenes", "photos"),
+        object_images=images[:1],
+        object_masks=object_masks,
+    )
 
 
 def fake_frames(config, working_size, *, validation=False, **kwargs):

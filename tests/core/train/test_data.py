@@ -122,6 +122,81 @@ def test_labelled_obstacles_of_a_positives_folder_are_trained_as_not_railway(tmp
     assert np.array_equal(target, rails * (1 - obstacle))
 
 
+def test_pasted_obstacles_are_not_railway_on_and_off_the_rails(tmp_path):
+    from core.io.images import write_png
+    from core.train.data import PatchPools, _read_folder_crops
+
+    image = np.full((32, 32, 3), 90, np.uint8)
+    rails = np.zeros((32, 32), np.uint8)
+    rails[:, 8:24] = 1
+    obstacle = np.zeros((32, 32), np.uint8)
+    obstacle[10:20, 0:32] = 1  # a synthetic obstacle is "not railway" wherever it is
+    write_png(tmp_path / "f.png", image)
+    write_png(tmp_path / "f_mask.png", rails)
+    write_png(tmp_path / "f_obstacle.png", obstacle)
+    write_png(tmp_path / "c.png", image)  # a clean twin: not an object crop, skipped
+    write_png(tmp_path / "c_mask.png", rails)
+    images, masks = _read_folder_crops(tmp_path, 32, whole_obstacles=True)
+    assert images.shape == (1, 32, 32, 3)
+    assert (masks[0][10:20] == 2).all() and (masks[0][:10, 8:24] == 1).all()
+    assert (masks[0][:10, :8] == 0).all()
+    clean = np.full((1, 32, 32, 3), 200, np.uint8)
+    pools = PatchPools(clean, rails[None], clean, {}, object_images=images, object_masks=masks)
+    sampling = PatchSamplingConfig(sub_crop=32, scale_jitter=0.0, object_fraction=1.0)
+    picked, target, loss_mask = PatchBatches(pools, sampling, NO_AUGMENT, 1, 0).sample(
+        np.random.default_rng(0)
+    )
+    assert (picked == 90).all()  # always the object crop, whatever negative_fraction says
+    assert np.array_equal(loss_mask, (rails | obstacle).astype(np.uint8))
+    assert np.array_equal(target, rails * (1 - obstacle))
+    none = PatchSamplingConfig(sub_crop=32, scale_jitter=0.0, negative_fraction=0.0)
+    picked, _, _ = PatchBatches(pools, none, NO_AUGMENT, 1, 0).sample(np.random.default_rng(0))
+    assert (picked == 200).all()  # object_fraction 0: never
+
+
+def test_object_windows_keep_the_obstacle_in_view():
+    from core.train.data import PatchPools
+
+    masks = np.zeros((1, 128, 128), np.uint8)
+    masks[0, :, 40:90] = 1
+    masks[0, 100:110, 100:110] = 2  # a small obstacle in a corner, off the rails
+    images = np.zeros((1, 128, 128, 3), np.uint8)
+    pools = PatchPools(images, masks, images, {}, object_images=images, object_masks=masks)
+    sampling = PatchSamplingConfig(sub_crop=32, object_fraction=1.0)
+    batch = PatchBatches(pools, sampling, NO_AUGMENT, 20, 0)(0)
+    assert (batch.loss_mask & (batch.target == 0)).flatten(1).any(dim=1).all()
+
+
+def test_negative_kinds_limit_the_negatives_drawn():
+    from core.train.data import PatchPools
+
+    rails = np.ones((1, 32, 32), np.uint8)
+    images = np.zeros((1, 32, 32, 3), np.uint8)
+    negatives = np.stack([np.full((32, 32, 3), v, np.uint8) for v in (10, 20, 30)])
+    pools = PatchPools(images, rails, negatives, {}, ("photos", "scenes", "photos"))
+    sampling = PatchSamplingConfig(
+        sub_crop=32, scale_jitter=0.0, negative_fraction=1.0, negative_kinds=("scenes",)
+    )
+    batch = PatchBatches(pools, sampling, NO_AUGMENT, 12, 0)(0)
+    assert (batch.images == 20).all()
+    with pytest.raises(ValueError, match="keep no negative"):
+        PatchBatches(
+            pools, PatchSamplingConfig(sub_crop=32, negative_kinds=("folder",)), NO_AUGMENT, 1, 0
+        )
+
+
+def test_object_bank_keeps_only_the_chosen_groups():
+    from core.config import PatchDataConfig
+    from core.train.data import object_bank
+
+    bank = object_bank(PatchDataConfig(objects=10, objects_bank=40, objects_groups=("animals",)))
+    assert set(bank.groups) == {"animals"} and len(bank) < 40
+    with pytest.raises(ValueError, match="unknown"):
+        PatchDataConfig(objects_groups=("robots",))
+    with pytest.raises(ValueError, match="differ"):
+        PatchDataConfig(objects=5, objects_seed=7, val_seed=7)
+
+
 def test_photometric_is_deterministic_and_keeps_shape():
     image = np.random.default_rng(1).integers(0, 256, (24, 24, 3), dtype=np.uint8)
     config = AugmentConfig(blur=1.0, noise=1.0, jpeg=1.0)
