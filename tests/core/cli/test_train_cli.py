@@ -118,9 +118,12 @@ def test_train_with_real_generated_data(tmp_path, monkeypatch):
     monkeypatch.setattr("core.train.data.CACHE_ROOT", tmp_path / "cache")
     out = tmp_path / "real.safetensors"
     args = ["train", "weights_recipes/local_rf21.toml", "data.crops=4", "data.negatives=4"]
-    args += ["data.val_fishy=2", "train.steps=2", "train.batch_size=2", "--quiet"]
+    args += ["data.val_fishy=2", "train.steps=2", "train.batch_size=2"]
+    # Two pasted-obstacle crops from a bank of six; any kind of negative (four may hold no clutter).
+    args += ["data.objects=2", "data.objects_bank=6", "sampling.negative_kinds=[]", "--quiet"]
     args += ["--out", str(out), "--run-dir", str(tmp_path / "run")]
     assert main(args) == 0
     card = load_weights(out).card
+    assert card["data"]["objects"].startswith("2 rail crops with a pasted procedural obstacle")
     assert card["metrics"]["fishy_val"]["n"] == 4
     assert set(card["localise"]) == {"density_kernel", "threshold"}
