@@ -554,13 +554,11 @@ class PatchBatches:
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One (image, target, loss_mask) triple: (s, s, 3) uint8, (s, s) uint8, (s, s) uint8."""
         s = self.sampling.sub_crop
-        crop_side = self.pools.images.shape[1]
-        jitter = np.log1p(self.sampling.scale_jitter)
         # No draw at all without object crops: recipes without them keep their random stream.
         if len(self.pools.object_images) and rng.random() < self.sampling.object_fraction:
             # An object positive: the window is centred near the obstacle, so it is in view.
             k = int(rng.integers(len(self.pools.object_images)))
-            side = int(np.clip(round(s * np.exp(rng.uniform(-jitter, jitter))), 8, crop_side))
+            side = self._window_side(rng)
             object_labels = self.pools.object_masks[k]
             top, left = _window(rng, object_labels == 2, side)
             window = (slice(top, top + side), slice(left, left + side))
@@ -568,7 +566,7 @@ class PatchBatches:
             image = _resize(self.pools.object_images[k][window], s).copy()
             return self._finish(image, (labels == 1).astype(np.uint8), labels > 0, rng)
         i = int(rng.integers(len(self.pools.images)))
-        side = int(np.clip(round(s * np.exp(rng.uniform(-jitter, jitter))), 8, crop_side))
+        side = self._window_side(rng)
         top, left = _window(rng, self.pools.masks[i], side)
         window = (slice(top, top + side), slice(left, left + side))
         labels = _resize(self.pools.masks[i][window], s, nearest=True)
@@ -603,6 +601,12 @@ class PatchBatches:
                     soft=self.sampling.pasted_soft,
                 )
         return self._finish(image, target, loss_mask, rng)
+
+    def _window_side(self, rng: np.random.Generator) -> int:
+        """Side in crop px of the window resized to the sub-crop (scale jitter), one draw."""
+        jitter = np.log1p(self.sampling.scale_jitter)
+        side = round(self.sampling.sub_crop * np.exp(rng.uniform(-jitter, jitter)))
+        return int(np.clip(side, 8, self.pools.images.shape[1]))
 
     def _finish(
         self, image: np.ndarray, target: np.ndarray, loss_mask: np.ndarray, rng: np.random.Generator
