@@ -161,17 +161,17 @@ def _read_folder_crops(
     images, masks = [], []
     for path in list_images(folder, exclude_suffixes=("_mask.png", "_obstacle.png")):
         mask_path = path.with_name(f"{path.stem}_mask.png")
-        if not mask_path.is_file():
+        obstacle_path = path.with_name(f"{path.stem}_obstacle.png")
+        has_obstacle = obstacle_path.is_file()
+        # Skip before decoding: an object folder holds as many clean twins as object crops.
+        if not mask_path.is_file() or (whole_obstacles and not has_obstacle):
             continue
         image = read_image(path)
         rails = read_mask(mask_path, expected_shape=image.shape[:2]) > 0
         mask = np.where(rails, RAIL_LABEL, 0).astype(np.uint8)
-        obstacle_path = path.with_name(f"{path.stem}_obstacle.png")
-        if obstacle_path.is_file():
+        if has_obstacle:
             obstacle = read_mask(obstacle_path, expected_shape=image.shape[:2]) > 0
             mask[obstacle if whole_obstacles else obstacle & rails] = OBSTACLE_LABEL
-        elif whole_obstacles:
-            continue
         if image.shape[:2] != (size, size):
             image = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
             mask = cv2.resize(mask, (size, size), interpolation=cv2.INTER_NEAREST)
