@@ -252,8 +252,10 @@ class TrainConfig:
         checkpoint_every: steps between checkpoints in the run folder (0: only at the end).
         threads: torch intra-op threads (the target machine has 2 cores).
         log_every: steps between progress lines / callback calls.
-        precision: "float32", or "bfloat16" autocast for the forward pass (several times faster
-            on CPUs with AMX / AVX512-BF16; the loss and the weights stay float32).
+        precision: "float32"; "bfloat16" autocast for the forward pass (about twice as fast on
+            CPUs with AMX / AVX512-BF16, several times slower on others; the loss and the weights
+            stay float32); or "auto": bfloat16 where the CPU has it natively, else float32 (the
+            card's ``throughput.precision`` says which ran).
     """
 
     steps: int = 1500
@@ -269,7 +271,7 @@ class TrainConfig:
     checkpoint_every: int = 500
     threads: int = 2
     log_every: int = 10
-    precision: Literal["float32", "bfloat16"] = "float32"
+    precision: Literal["float32", "bfloat16", "auto"] = "float32"
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1:
@@ -326,6 +328,12 @@ class PatchDataConfig:
         positives_folder: optional folder-format set of real rail crops added to the positives;
             where a crop has NAME_obstacle.png, its obstacle pixels on the rails are trained as
             "not railway" (annotated obstacles, or a FishyRails set for an oracle run).
+        objects: rail crops with a pasted procedural obstacle (synthetic anomalies; 0 = none).
+        objects_seed: seed of their obstacle bank; their world frames use `objects_seed + 1`.
+        objects_bank: procedural cut-outs drawn into that bank.
+        objects_groups: obstacle groups kept in the bank (empty = all).
+        objects_per_frame: obstacle crops cut from one world frame (distinct crops along the
+            track); 2 renders ~30 % faster per crop than 1, at fewer distinct scenes.
         val_fishy: FishyRails validation crops for the card's metrics and default (K, θ).
         val_seed: seed of the validation set; must differ from `crops_seed`.
     """
@@ -342,6 +350,7 @@ class PatchDataConfig:
     objects_seed: int = 3000
     objects_bank: int = 300
     objects_groups: tuple[str, ...] = ()
+    objects_per_frame: int = 1
     val_fishy: int = 120
     val_seed: int = 900_000
 
@@ -354,6 +363,8 @@ class PatchDataConfig:
             raise ValueError("data.crops_per_scene must be >= 1")
         if self.objects < 0 or self.objects_bank < 1:
             raise ValueError("data.objects must be >= 0 and data.objects_bank >= 1")
+        if self.objects_per_frame < 1:
+            raise ValueError("data.objects_per_frame must be >= 1")
         if self.objects and self.objects_seed == self.val_seed:
             raise ValueError("data.objects_seed must differ from data.val_seed (held-out)")
         from core.world.obstacles import GROUPS

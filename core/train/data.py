@@ -296,6 +296,8 @@ def _object_crops(config: PatchDataConfig, root: Path | None, progress: Progress
         "objects_groups": list(config.objects_groups),
         "crop_size": config.crop_size,
     }
+    if config.objects_per_frame != 1:  # only when set, so caches made before it stay valid
+        key["objects_per_frame"] = config.objects_per_frame
     folder = cache_dir("patchobjects", key, root)
     if not _is_complete(folder):
         from core.data.parallel import default_workers
@@ -309,6 +311,7 @@ def _object_crops(config: PatchDataConfig, root: Path | None, progress: Progress
             config.objects,
             config.objects_seed + 1,
             out=config.crop_size,
+            obstacles_per_frame=config.objects_per_frame,
             bank=object_bank(config),
             workers=default_workers(),
         )

@@ -15,6 +15,32 @@ from core.losses.masked import masked_cross_entropy
 from core.models.preprocess import preprocess
 
 
+def native_bfloat16(cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """True when the CPU computes bfloat16 natively (AMX or AVX512-BF16; read from Linux's cpuinfo).
+
+    Without them, oneDNN emulates bfloat16 and autocast is several times *slower* than float32
+    (PatchClass K_p 21, batch 24 x 96 px, 2 AVX2 cores: 6.9 s against 0.85 s per step).
+    """
+    try:
+        with open(cpuinfo, encoding="utf-8") as lines:
+            for line in lines:
+                if line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    return bool(flags & {"amx_bf16", "avx512_bf16"})
+    except OSError:
+        pass
+    return False
+
+
+def resolve_precision(precision: str) -> str:
+    """``train.precision`` -> the precision a step runs at: "auto" picks bfloat16 where native."""
+    if precision == "auto":
+        return "bfloat16" if native_bfloat16() else "float32"
+    if precision not in ("float32", "bfloat16"):
+        raise ValueError(f"precision must be float32, bfloat16 or auto, got {precision!r}")
+    return precision
+
+
 def make_optimizer(
     params: Iterable[nn.Parameter],
     name: str = "sgd",
@@ -51,10 +77,8 @@ class MaskedSegmentationStep:
         channels_last: bool = False,
         precision: str = "float32",
     ) -> None:
-        if precision not in ("float32", "bfloat16"):
-            raise ValueError(f"precision must be float32 or bfloat16, got {precision!r}")
         self.model = model
-        self.precision = precision
+        self.precision = resolve_precision(precision)
         self.optimizer = optimizer
         self.optimizers = [optimizer]
         self.channels_last = channels_last

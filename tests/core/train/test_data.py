@@ -195,6 +195,28 @@ def test_object_bank_keeps_only_the_chosen_groups():
         PatchDataConfig(objects_groups=("robots",))
     with pytest.raises(ValueError, match="differ"):
         PatchDataConfig(objects=5, objects_seed=7, val_seed=7)
+    with pytest.raises(ValueError, match="objects_per_frame"):
+        PatchDataConfig(objects_per_frame=0)
+
+
+def test_object_crops_pass_objects_per_frame_and_keep_the_older_cache_key(tmp_path, monkeypatch):
+    from core.config import PatchDataConfig
+
+    written = []
+
+    def fake_write_fishy(out_dir, n, seed, **options):
+        written.append((n, options["obstacles_per_frame"]))
+        out_dir.mkdir(parents=True)
+
+    monkeypatch.setattr("core.data.synth.write_fishy", fake_write_fishy)
+    one = data._object_crops(PatchDataConfig(objects=3, objects_bank=2), tmp_path, None)
+    two = data._object_crops(
+        PatchDataConfig(objects=3, objects_bank=2, objects_per_frame=2), tmp_path, None
+    )
+    assert written == [(3, 1), (3, 2)] and one != two
+    # One per frame hashes as before the option existed, so those caches are still found.
+    older_key = {"objects": 3, "objects_seed": 3000, "objects_bank": 2, "objects_groups": []}
+    assert one.parent == cache_dir("patchobjects", {**older_key, "crop_size": 224}, tmp_path)
 
 
 def test_photometric_is_deterministic_and_keeps_shape():

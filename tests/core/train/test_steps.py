@@ -2,8 +2,15 @@ import pytest
 import torch
 
 from core.models import create_model
+from core.train import steps as steps_module
 from core.train.data import SegmentationBatch
-from core.train.steps import PatchClassStep, RailMaskStep, make_optimizer
+from core.train.steps import (
+    PatchClassStep,
+    RailMaskStep,
+    make_optimizer,
+    native_bfloat16,
+    resolve_precision,
+)
 
 torch.set_num_threads(1)
 
@@ -50,3 +57,26 @@ def test_bad_names_are_refused():
         make_optimizer(model.parameters(), "lion")
     with pytest.raises(ValueError, match="precision"):
         PatchClassStep(model, make_optimizer(model.parameters()), precision="fp8")
+
+
+def test_native_bfloat16_reads_the_cpu_flags(tmp_path):
+    def cpuinfo(flags: str) -> str:
+        path = tmp_path / f"cpuinfo_{len(flags)}"
+        path.write_text(f"processor\t: 0\nflags\t\t: fpu sse2 {flags}\n\n", encoding="utf-8")
+        return str(path)
+
+    assert native_bfloat16(cpuinfo("avx2 fma")) is False
+    assert native_bfloat16(cpuinfo("avx512f avx512_bf16")) is True
+    assert native_bfloat16(cpuinfo("amx_tile amx_bf16")) is True
+    assert native_bfloat16(str(tmp_path / "missing")) is False
+
+
+@pytest.mark.parametrize(("native", "expected"), [(True, "bfloat16"), (False, "float32")])
+def test_auto_precision_takes_bfloat16_only_where_native(monkeypatch, native, expected):
+    monkeypatch.setattr(steps_module, "native_bfloat16", lambda: native)
+    assert resolve_precision("auto") == expected
+    assert resolve_precision("float32") == "float32"
+    assert resolve_precision("bfloat16") == "bfloat16"
+    model = create_model("patchclass_k13")
+    step = PatchClassStep(model, make_optimizer(model.parameters()), precision="auto")
+    assert step.precision == expected
