@@ -174,7 +174,9 @@ def train_patchclass(recipe, run_dir: Path, sink, args) -> tuple[Any, dict[str, 
         "data": {**pools.description, "sub_crop": recipe.sampling.sub_crop},
         "train_time_s": round(result.train_time_s, 1),
         "train_final": result.final_metrics,
-        "throughput": _throughput(result, train.batch_size, recipe.sampling.sub_crop, step),
+        "throughput": _throughput(
+            result, train.batch_size, recipe.sampling.sub_crop, step.precision
+        ),
         "metrics": {},
     }
     if not args.no_eval:
@@ -185,17 +187,17 @@ def train_patchclass(recipe, run_dir: Path, sink, args) -> tuple[Any, dict[str, 
     return model, card
 
 
-def _throughput(result, batch_size: int, side: int, step) -> dict[str, float | str]:
+def _throughput(result, batch_size: int, side: int, precision: str) -> dict[str, float | str]:
     """Speed of the run and the precision it ran at (``train.precision = "auto"`` resolved)."""
     steps = result.steps - result.resumed_from
     if steps <= 0 or result.train_time_s <= 0:
-        return {"precision": step.precision}
+        return {"precision": precision}
     rate = steps / result.train_time_s
     return {
         "steps_per_s": round(rate, 3),
         "images_per_s": round(rate * batch_size, 1),
         "image_side_px": side,
-        "precision": step.precision,
+        "precision": precision,
     }
 
 
@@ -261,7 +263,7 @@ def train_railmask(recipe, run_dir: Path, sink, args) -> tuple[Any, dict[str, An
         "data": pool.description,
         "train_time_s": round(result.train_time_s, 1),
         "train_final": result.final_metrics,
-        "throughput": _throughput(result, train.batch_size, working_size, step),
+        "throughput": _throughput(result, train.batch_size, working_size, step.precision),
         "metrics": {},
     }
     if not args.no_eval:

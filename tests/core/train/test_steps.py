@@ -61,7 +61,7 @@ def test_bad_names_are_refused():
 
 def test_native_bfloat16_reads_the_cpu_flags(tmp_path):
     def cpuinfo(flags: str) -> str:
-        path = tmp_path / f"cpuinfo_{len(flags)}"
+        path = tmp_path / "cpuinfo"
         path.write_text(f"processor\t: 0\nflags\t\t: fpu sse2 {flags}\n\n", encoding="utf-8")
         return str(path)
 
