@@ -23,6 +23,9 @@ from typing import Any, Literal, TypeVar
 
 T = TypeVar("T")
 
+# Sources of `core.world.negatives.default_negatives`, by the names the cache records.
+NEGATIVE_KINDS = ("photos", "procedural", "scenes", "folder")
+
 
 # --------------------------------------------------------------------------------------------
 # Generic strict conversion
@@ -325,6 +328,8 @@ class PatchDataConfig:
         negatives: 224 px non-railway images in the negative pool.
         negatives_seed: seed for `core.world.negatives.default_negatives`.
         negatives_folder: optional folder of extra non-railway photos ("" for none).
+        negatives_kinds: sources of `default_negatives` drawn into the pool ("photos",
+            "procedural", "scenes", "folder"; empty = the whole mixture).
         positives_folder: optional folder-format set of real rail crops added to the positives;
             where a crop has NAME_obstacle.png, its obstacle pixels on the rails are trained as
             "not railway" (annotated obstacles, or a FishyRails set for an oracle run).
@@ -334,6 +339,8 @@ class PatchDataConfig:
         objects_groups: obstacle groups kept in the bank (empty = all).
         objects_per_frame: obstacle crops cut from one world frame (distinct crops along the
             track); 2 renders ~30 % faster per crop than 1, at fewer distinct scenes.
+        object_twins: add the obstacle-free twin of every object crop (written beside it, so it
+            costs no rendering) to the positives: the same rail without the obstacle.
         val_fishy: FishyRails validation crops for the card's metrics and default (K, θ).
         val_seed: seed of the validation set; must differ from `crops_seed`.
     """
@@ -345,12 +352,14 @@ class PatchDataConfig:
     negatives: int = 600
     negatives_seed: int = 2000
     negatives_folder: str = ""
+    negatives_kinds: tuple[str, ...] = ()
     positives_folder: str = ""
     objects: int = 0
     objects_seed: int = 3000
     objects_bank: int = 300
     objects_groups: tuple[str, ...] = ()
     objects_per_frame: int = 1
+    object_twins: bool = False
     val_fishy: int = 120
     val_seed: int = 900_000
 
@@ -365,6 +374,13 @@ class PatchDataConfig:
             raise ValueError("data.objects must be >= 0 and data.objects_bank >= 1")
         if self.objects_per_frame < 1:
             raise ValueError("data.objects_per_frame must be >= 1")
+        unknown_kinds = sorted(set(self.negatives_kinds) - set(NEGATIVE_KINDS))
+        if unknown_kinds:
+            raise ValueError(
+                f"data.negatives_kinds: unknown {unknown_kinds}; known: {list(NEGATIVE_KINDS)}"
+            )
+        if self.object_twins and not self.objects:
+            raise ValueError("data.object_twins needs data.objects > 0 (the twins are theirs)")
         if self.objects and self.objects_seed == self.val_seed:
             raise ValueError("data.objects_seed must differ from data.val_seed (held-out)")
         from core.world.obstacles import GROUPS
@@ -399,6 +415,9 @@ class PatchSamplingConfig:
             other samples are negatives or positives as `negative_fraction` says.
         negative_kinds: sources of the negative pool that are drawn ("photos", "procedural",
             "scenes", "folder"; empty = all).
+        obstacle_halo: rail pixels within this many crop px of a `data.objects` obstacle are
+            trained as "not railway" too (0 = off): a thin obstacle (a bicycle's frame) then
+            gives a blob wide enough for the density filter.
     """
 
     sub_crop: int = 112
@@ -412,8 +431,13 @@ class PatchSamplingConfig:
     grey: float = 0.0
     object_fraction: float = 0.0
     negative_kinds: tuple[str, ...] = ()
+    obstacle_halo: int = 0
 
     def __post_init__(self) -> None:
+        if not 0 <= self.obstacle_halo <= 32:
+            raise ValueError(
+                f"sampling.obstacle_halo must be in 0..32 px, got {self.obstacle_halo}"
+            )
         if not 0.0 <= self.pasted_soft <= 1.0 or not 0.0 <= self.grey <= 1.0:
             raise ValueError("sampling.pasted_soft and grey are probabilities in [0, 1]")
         if not 0.0 <= self.object_fraction <= 1.0:

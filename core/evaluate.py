@@ -4,7 +4,8 @@ The protocol is the seed's (§7.4-7.6) with its bugs fixed (§12 items 19-24):
 
 - Evaluation mask E = the rail mask NAME_mask.png; scores outside E do not count.
 - Pixel metrics pool the E pixels of every positive image that has NAME_obstacle.png: obstacle
-  pixels inside E are positives, the other E pixels negatives. Scores are binned floor(1000·s).
+  pixels inside E are positives, the other E pixels negatives. Scores are binned floor(100000·s)
+  (`core.metrics.pixel`).
 - Image level: density ρ = box_{K_d}(s·E), found = max ρ > θ, the paper's ρ_θ-weighted centroid;
   TP = found and centroid strictly inside the ground-truth box ("conf_correct"; a misplaced
   detection on a positive is an FN only), FP = found on a negative. F1 = 2TP / (2TP + FP + FN).

@@ -4,6 +4,9 @@ Measures, with the weights loaded: a K_d / θ change (localise + detection_overl
 on a 1920x1080 frame (median of repeats); the first detection on a 224 crop (score + localise) warm
 and cold (including the weights load); full-frame scoring time; peak memory (process max RSS and
 the tracemalloc peak of numpy buffers during the full-frame score). Prints a table, writes JSON.
+
+With ``--train-step MODEL`` it times PatchClass training steps instead (random batches of
+``--batch-size`` x ``--sub-crop`` px at ``--precision``; `core.train.steps.time_patchclass_steps`).
 """
 
 from __future__ import annotations
@@ -29,7 +32,61 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", type=Path, default=None, help="write the figures here")
     parser.add_argument("--repeats", type=int, default=15, help="repeats per timed step")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic inputs")
+    parser.add_argument(
+        "--train-step",
+        metavar="MODEL",
+        default=None,
+        help="time training steps of this registry model (e.g. patchclass_k21) instead",
+    )
+    parser.add_argument(
+        "--sub-crop", type=int, nargs="+", default=[64], help="training window sides, px"
+    )
+    parser.add_argument("--batch-size", type=int, default=24, help="training batch size")
+    parser.add_argument(
+        "--precision",
+        default="auto",
+        choices=("auto", "float32", "bfloat16"),
+        help="training precision (auto: bfloat16 only where the CPU has it natively)",
+    )
     parser.set_defaults(func=run)
+
+
+def run_train_steps(args: argparse.Namespace) -> int:
+    """``--train-step``: one row per sub-crop side, median step time over ``--repeats``."""
+    import torch
+
+    from core.io.images import write_text
+    from core.train.steps import time_patchclass_steps
+
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    rows = [
+        time_patchclass_steps(
+            args.train_step,
+            batch_size=args.batch_size,
+            side=side,
+            precision=args.precision,
+            repeats=args.repeats,
+            seed=args.seed,
+        )
+        for side in args.sub_crop
+    ]
+    figures = {
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "train_steps": rows,
+    }
+    print(f"training steps, {figures['threads']} torch threads, median of {args.repeats}")
+    for row in rows:
+        print(
+            f"  {row['model']} batch {row['batch_size']} x {row['side_px']} px, {row['precision']}:"
+            f" {row['step_median_s'] * 1000:8.1f} ms/step, {row['images_per_s']:7.1f} images/s"
+        )
+    if args.json is not None:
+        write_text(args.json, json.dumps(figures, indent=1) + "\n")
+        print(f"figures written to {args.json}")
+    return 0
 
 
 def _median_s(step, repeats: int) -> float:
@@ -102,6 +159,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
+    if args.train_step:
+        return run_train_steps(args)
     rng = np.random.default_rng(args.seed)
     crop = rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)
     crop_mask = np.zeros((224, 224), np.uint8)

@@ -1,9 +1,11 @@
 """Pixel AUROC, average precision and FPR at 95 % TPR from streamed score histograms (seed §7.4).
 
-Scores are quantised to bin = floor(1000·s), 1001 bins (s = 1 lands in bin 1000), and counted per
-class. The ROC is read off the histograms at every integer threshold, so the metrics equal
-scikit-learn's on the quantised scores exactly and never hold more than 2 x 1001 counts, however
-many images are streamed through. Against continuous scores the quantisation costs < 1e-3 AUROC.
+Scores are quantised to bin = floor(SCALE·s) with SCALE = 100 000, N_BINS = 100 001 bins (s = 1
+lands in the last), and counted per class. The ROC is read off the histograms at every integer
+threshold, so the metrics equal scikit-learn's on the quantised scores exactly and never hold more
+than 2 x N_BINS counts (1.6 MB), however many images are streamed through. Against continuous
+scores the quantisation costs ~1e-4 AP: a confident detector piles its obstacle pixels into the
+top bins, and with 1 000 bins (the first version) its AP came out 0.005 low.
 
 Which pixels count: the rail pixels (evaluation mask E) of images that contain an obstacle;
 positives are the obstacle pixels inside E, negatives the other rail pixels of those images.
@@ -15,17 +17,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-N_BINS = 1001  # bins 0..1000 of floor(1000·s)
+SCALE = 100_000
+N_BINS = SCALE + 1  # bins 0..SCALE of floor(SCALE·s)
 
 
 def quantise_scores(scores: np.ndarray) -> np.ndarray:
-    """Bin index floor(1000·s) of scores in [0, 1].
+    """Bin index floor(SCALE·s) of scores in [0, 1].
 
-    The product is taken in float64, where 1000·s is exact for any float32 s, so a score stored as
-    float32 0.3 (= 0.30000001) goes to bin 300 and 0.7 (= 0.69999999) to bin 699, reproducibly.
+    The product is taken in float64, where SCALE·s is exact for any float32 s (24 + 17 bits), so a
+    score stored as float32 0.3 (= 0.30000001) goes to bin 30000 and 0.7 (= 0.69999999) to bin
+    69999, reproducibly.
 
     Returns:
-        int64 array of the same shape, values 0..1000.
+        int64 array of the same shape, values 0..SCALE.
 
     Raises:
         ValueError: a score is outside [0, 1] or NaN.
@@ -35,7 +39,7 @@ def quantise_scores(scores: np.ndarray) -> np.ndarray:
         lo, hi = float(values.min()), float(values.max())
         if not (0.0 <= lo and hi <= 1.0):
             raise ValueError(f"scores must be in [0, 1], found range [{lo}, {hi}]")
-    return np.floor(values * 1000.0).astype(np.int64)
+    return np.floor(values * float(SCALE)).astype(np.int64)
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,10 +47,10 @@ class RocCurve:
     """ROC points from the highest threshold to the lowest, (0, 0) first and (1, 1) last.
 
     Attributes:
-        fpr: (1002,) float64 false-positive rates.
-        tpr: (1002,) float64 true-positive rates.
-        thresholds: (1002,) int bin thresholds: a pixel is positive when bin >= threshold
-            (1001 = nothing positive, 0 = everything).
+        fpr: (N_BINS + 1,) float64 false-positive rates.
+        tpr: (N_BINS + 1,) float64 true-positive rates.
+        thresholds: (N_BINS + 1,) int bin thresholds: a pixel is positive when bin >= threshold
+            (N_BINS = nothing positive, 0 = everything).
     """
 
     fpr: np.ndarray
@@ -57,7 +61,7 @@ class RocCurve:
 class ScoreHistogram:
     """Per-class counts of quantised pixel scores, accumulated image by image.
 
-    Holds state (two 1001-bin histograms) and nothing else; the metrics are pure reads of it.
+    Holds state (two N_BINS histograms) and nothing else; the metrics are pure reads of it.
     """
 
     def __init__(self) -> None:
@@ -111,7 +115,7 @@ class ScoreHistogram:
 
 
 def roc_curve(histogram: ScoreHistogram) -> RocCurve:
-    """ROC at every integer bin threshold 1001 (nothing positive) down to 0 (everything).
+    """ROC at every integer bin threshold N_BINS (nothing positive) down to 0 (everything).
 
     Raises:
         ValueError: the histogram has no positive or no negative pixel (the ROC is undefined).
@@ -121,7 +125,7 @@ def roc_curve(histogram: ScoreHistogram) -> RocCurve:
         raise ValueError(
             f"ROC needs positive and negative pixels, got {n_pos} obstacle and {n_neg} rail pixels"
         )
-    # Counts at or above each threshold, from bin 1000 down to bin 0, with the empty set first.
+    # Counts at or above each threshold, from bin SCALE down to bin 0, with the empty set first.
     tp = np.concatenate([[0], np.cumsum(histogram.positive[::-1])])
     fp = np.concatenate([[0], np.cumsum(histogram.negative[::-1])])
     thresholds = np.arange(N_BINS, -1, -1)

@@ -30,7 +30,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -138,7 +138,7 @@ class PatchPools:
 
 
 def _read_folder_crops(
-    folder: Path, size: int, *, whole_obstacles: bool = False
+    folder: Path, size: int, *, whole_obstacles: bool = False, clean_only: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """The NAME.png + NAME_mask.png pairs of a folder, resized to `size`.
 
@@ -148,6 +148,7 @@ def _read_folder_crops(
         whole_obstacles: label an obstacle's pixels off the rails too and read only the crops
             that have one (for pasted synthetic obstacles, which are "not railway" everywhere);
             by default only annotated obstacle pixels inside the rail mask are labelled.
+        clean_only: read only the crops without an obstacle (the clean twins of an object folder).
 
     Returns:
         (N, size, size, 3) uint8 images and (N, size, size) uint8 labels: 0 no loss, 1 railway,
@@ -165,6 +166,8 @@ def _read_folder_crops(
         has_obstacle = obstacle_path.is_file()
         # Skip before decoding: an object folder holds as many clean twins as object crops.
         if not mask_path.is_file() or (whole_obstacles and not has_obstacle):
+            continue
+        if clean_only and has_obstacle:
             continue
         image = read_image(path)
         rails = read_mask(mask_path, expected_shape=image.shape[:2]) > 0
@@ -222,6 +225,7 @@ def prepare_patch_pools(
             config.negatives,
             size=config.crop_size,
             image_folder=config.negatives_folder or None,
+            kinds=config.negatives_kinds,
             workers=workers,
         )
         write_npy(negatives_path, negatives)
@@ -243,14 +247,22 @@ def prepare_patch_pools(
     object_images = np.zeros((0, config.crop_size, config.crop_size, 3), np.uint8)
     object_masks = np.zeros((0, config.crop_size, config.crop_size), np.uint8)
     if config.objects:
+        objects_dir = _object_crops(config, root, progress)
         object_images, object_masks = _read_folder_crops(
-            _object_crops(config, root, progress), config.crop_size, whole_obstacles=True
+            objects_dir, config.crop_size, whole_obstacles=True
         )
         groups = ", ".join(config.objects_groups) if config.objects_groups else "all groups"
         description["objects"] = (
             f"{len(object_images)} rail crops with a pasted procedural obstacle ({groups}; "
             f"bank of {config.objects_bank}, seed {config.objects_seed})"
         )
+        if config.object_twins:
+            twin_images, twin_masks = _read_folder_crops(
+                objects_dir, config.crop_size, clean_only=True
+            )
+            images = np.concatenate([images, twin_images])
+            masks = np.concatenate([masks, twin_masks])
+            description["object_twins"] = f"{len(twin_images)} clean twins of the object crops"
     negatives = np.load(negatives_path, allow_pickle=False)
     sources_path = folder / "negative_sources.json"
     sources = tuple(json.loads(sources_path.read_text())) if sources_path.is_file() else ()
@@ -321,7 +333,7 @@ def _object_crops(config: PatchDataConfig, root: Path | None, progress: Progress
 
 def _patch_data_key(config: PatchDataConfig) -> dict[str, Any]:
     # Only what changes the generated files; validation and extra folders are read live.
-    return {
+    key: dict[str, Any] = {
         "crops": config.crops,
         "crops_seed": config.crops_seed,
         "crops_per_scene": config.crops_per_scene,
@@ -330,6 +342,9 @@ def _patch_data_key(config: PatchDataConfig) -> dict[str, Any]:
         "negatives_seed": config.negatives_seed,
         "negatives_folder": config.negatives_folder,
     }
+    if config.negatives_kinds:  # only when set, so caches made before it stay valid
+        key["negatives_kinds"] = sorted(config.negatives_kinds)
+    return key
 
 
 # --------------------------------------------------------------------------------------------
@@ -517,6 +532,28 @@ def _blend_softly(
     return alpha[..., 0] > 0.25
 
 
+def with_obstacle_halo(labels: np.ndarray, halo: int) -> np.ndarray:
+    """Relabel railway pixels within `halo` px (square neighbourhood) of an obstacle as obstacle.
+
+    Args:
+        labels: (N, S, S) uint8, 0 no loss, 1 railway, 2 obstacle.
+        halo: px, >= 1.
+
+    Returns:
+        A new (N, S, S) uint8 array; pixels without loss stay without loss.
+    """
+    import cv2
+
+    from core.data.fishyrails import OBSTACLE_LABEL, RAIL_LABEL
+
+    kernel = np.ones((2 * halo + 1, 2 * halo + 1), np.uint8)
+    out = labels.copy()
+    for one in out:
+        near = cv2.dilate((one == OBSTACLE_LABEL).astype(np.uint8), kernel) > 0
+        one[near & (one == RAIL_LABEL)] = OBSTACLE_LABEL
+    return out
+
+
 class PatchBatches:
     """``batches(step) -> SegmentationBatch`` for PatchClass (see the module docstring).
 
@@ -537,6 +574,10 @@ class PatchBatches:
         crop = pools.images.shape[1]
         if sampling.sub_crop > crop:
             raise ValueError(f"sampling.sub_crop {sampling.sub_crop} exceeds the crop side {crop}")
+        if sampling.obstacle_halo and len(pools.object_masks):
+            pools = replace(
+                pools, object_masks=with_obstacle_halo(pools.object_masks, sampling.obstacle_halo)
+            )
         self.pools = pools
         self.sampling = sampling
         self.augment = augment

@@ -138,3 +138,62 @@ class RailMaskStep(MaskedSegmentationStep):
         union = int((predicted | target).sum())
         metrics["iou"] = float((predicted & target).sum()) / union if union else 1.0
         return metrics
+
+
+def time_patchclass_steps(
+    model_name: str = "patchclass_k21",
+    *,
+    batch_size: int = 24,
+    side: int = 64,
+    precision: str = "auto",
+    repeats: int = 10,
+    warmup: int = 2,
+    seed: int = 0,
+) -> dict[str, float | int | str]:
+    """Median wall time of one PatchClass training step (forward, masked CE, backward, SGD).
+
+    The batch is random (uint8 images, random targets, every pixel in the loss), so the figure is
+    the network's cost alone; sampling and augmentation add ~5 % in a real run (`PatchBatches`).
+    Uses torch's current thread setting and leaves torch's global random state as it was.
+
+    Returns:
+        model, batch_size, side_px, precision (resolved), repeats, step_median_s, step_min_s,
+        images_per_s.
+    """
+    import statistics
+    import time
+
+    import numpy as np
+
+    from core.models import create_model
+    from core.train.data import SegmentationBatch
+
+    if batch_size < 1 or side < 8 or repeats < 1 or warmup < 0:
+        raise ValueError("need batch_size >= 1, side >= 8, repeats >= 1 and warmup >= 0")
+    rng = np.random.default_rng(seed)
+    batch = SegmentationBatch(
+        images=torch.from_numpy(rng.integers(0, 256, (batch_size, side, side, 3), dtype=np.uint8)),
+        target=torch.from_numpy(rng.integers(0, 2, (batch_size, side, side), dtype=np.uint8)),
+        loss_mask=torch.ones((batch_size, side, side), dtype=torch.bool),
+    )
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = create_model(model_name).train()
+    step = PatchClassStep(model, make_optimizer(model.parameters()), precision=precision)
+    times = []
+    for i in range(warmup + repeats):
+        start = time.perf_counter()
+        step(batch)
+        if i >= warmup:
+            times.append(time.perf_counter() - start)
+    median = statistics.median(times)
+    return {
+        "model": model_name,
+        "batch_size": batch_size,
+        "side_px": side,
+        "precision": step.precision,
+        "repeats": repeats,
+        "step_median_s": median,
+        "step_min_s": min(times),
+        "images_per_s": batch_size / median,
+    }

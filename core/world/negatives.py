@@ -506,6 +506,7 @@ def default_negatives(
     *,
     with_scenes: bool = True,
     scene_pool: int = 64,
+    kinds: Sequence[str] = (),
 ) -> MixedNegatives:
     """The default negative mixture.
 
@@ -518,39 +519,60 @@ def default_negatives(
         image_folder: optional folder of real non-railway photographs.
         with_scenes: include trackless world scenes.
         scene_pool: distinct trackless windows rendered before they are reused (SceneNegatives).
+        kinds: keep only these sources ("photos", "procedural", "scenes", "folder"; empty = all),
+            their weights renormalised; nothing is built or rendered for the others.
+
+    Raises:
+        ValueError: `kinds` keeps none of the available sources.
     """
-    sources: list[NegativeSource] = [PhotoNegatives(), ProceduralNegatives(obstacle_seed=seed)]
-    weights = [0.3, 0.35]
+    wanted = set(kinds) or {"photos", "procedural", "scenes", "folder"}
+    makers: list[tuple[str, Callable[[], NegativeSource], float]] = [
+        ("photos", PhotoNegatives, 0.3),
+        ("procedural", lambda: ProceduralNegatives(obstacle_seed=seed), 0.35),
+    ]
     if with_scenes and _renderer_available():
-        sources.append(SceneNegatives(pool_size=scene_pool))
-        weights.append(0.35)
+        makers.append(("scenes", lambda: SceneNegatives(pool_size=scene_pool), 0.35))
     if image_folder is not None:
-        total = sum(weights)
-        weights = [0.5 * w / total for w in weights]
-        sources.append(FolderNegatives(image_folder))
-        weights.append(0.5)
-    return MixedNegatives(sources, weights)
+        total = sum(weight for _, _, weight in makers)
+        makers = [(name, make, 0.5 * weight / total) for name, make, weight in makers]
+        makers.append(("folder", lambda: FolderNegatives(image_folder), 0.5))
+    kept = [(make(), weight) for name, make, weight in makers if name in wanted]
+    if not kept:
+        available = [name for name, _, _ in makers]
+        raise ValueError(f"negative kinds {sorted(wanted)} keep none of {available}")
+    return MixedNegatives([source for source, _ in kept], [weight for _, weight in kept])
 
 
 _SOURCES: dict[tuple, MixedNegatives] = {}  # one mixture per worker process and configuration
 
 
-def _negative_item(job: tuple[int, int, int, str, int]) -> tuple[np.ndarray, str]:
-    seed, index, size, folder, n = job
-    key = (seed, folder, n)
+def _negative_item(
+    job: tuple[int, int, int, str, int, tuple[str, ...]],
+) -> tuple[np.ndarray, str]:
+    seed, index, size, folder, n, kinds = job
+    key = (seed, folder, n, kinds)
     if key not in _SOURCES:
         # scene_pool = n: every scene draw renders a new window, so no item depends on the
         # draws before it and the set does not depend on how it was split among workers.
-        _SOURCES[key] = default_negatives(seed, folder or None, scene_pool=n)
+        _SOURCES[key] = default_negatives(seed, folder or None, scene_pool=n, kinds=kinds)
     from core.data.parallel import item_rng
 
     return _SOURCES[key].sample_labelled(item_rng(seed, index), size)
 
 
 def negative_set(
-    seed: int, n: int, *, size: int = 224, image_folder: str | Path | None = None, workers: int = 1
+    seed: int,
+    n: int,
+    *,
+    size: int = 224,
+    image_folder: str | Path | None = None,
+    kinds: Sequence[str] = (),
+    workers: int = 1,
 ) -> tuple[np.ndarray, list[str]]:
     """`n` negatives from `default_negatives`, item i drawn from its own generator (seed, i).
+
+    `kinds` keeps only some of the mixture's sources (empty = all): a recipe that trains on the
+    procedural clutter alone then renders no trackless scenes it would never draw.
 
     Returns:
         (n, size, size, 3) uint8 images and the name of each one's source ("photos",
@@ -561,7 +583,8 @@ def negative_set(
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     folder = str(image_folder) if image_folder else ""
-    jobs = ((int(seed), i, int(size), folder, int(n)) for i in range(n))
+    kept = tuple(sorted(kinds))
+    jobs = ((int(seed), i, int(size), folder, int(n), kept) for i in range(n))
     # Fresh mixtures for every call (forked workers inherit this dict): a scene pool filled by an
     # earlier call would make later items depend on it.
     _SOURCES.clear()

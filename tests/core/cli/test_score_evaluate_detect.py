@@ -200,6 +200,17 @@ def test_bench_writes_figures(tmp_path, weights):
     assert figures["frame_score_s"] > 0 and figures["rss_peak_mb"] > 0
 
 
+def test_bench_train_step_times_each_sub_crop(tmp_path, capsys):
+    out = tmp_path / "steps.json"
+    args = ["bench", "--train-step", "patchclass_k13", "--sub-crop", "16", "24"]
+    args += ["--batch-size", "2", "--repeats", "1", "--precision", "float32"]
+    assert main([*args, "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["train_steps"]
+    assert [row["side_px"] for row in rows] == [16, 24]
+    assert all(row["precision"] == "float32" and row["step_median_s"] > 0 for row in rows)
+    assert "ms/step" in capsys.readouterr().out
+
+
 def test_probe_cli_writes_a_score_per_colour(weights, data_dir, tmp_path, capsys):
     out = tmp_path / "probe.json"
     args = ["probe", "--weights", str(weights), "--data", str(data_dir), "--side", "16"]

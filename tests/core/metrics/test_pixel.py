@@ -4,6 +4,7 @@ from sklearn.metrics import average_precision_score, roc_auc_score
 from sklearn.metrics import roc_curve as sk_roc_curve
 
 from core.metrics.pixel import (
+    N_BINS,
     ScoreHistogram,
     average_precision,
     fpr_at_tpr,
@@ -34,9 +35,11 @@ def pooled(seed: int):
     return histogram, np.concatenate(all_scores), np.concatenate(all_labels)
 
 
-def test_quantisation_is_floor_of_1000s():
-    scores = np.array([0.0, 0.0005, 0.001, 0.5, 0.9999, 1.0], dtype=np.float64)
-    assert quantise_scores(scores).tolist() == [0, 0, 1, 500, 999, 1000]
+def test_quantisation_is_floor_of_100000s():
+    scores = np.array([0.0, 0.000005, 0.00001, 0.5, 0.999999, 1.0], dtype=np.float64)
+    assert quantise_scores(scores).tolist() == [0, 0, 1, 50000, 99999, 100000]
+    as_float32 = np.array([0.3, 0.7], dtype=np.float32)  # 0.30000001, 0.69999999
+    assert quantise_scores(as_float32).tolist() == [30000, 69999]
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         quantise_scores(np.array([1.5]))
 
@@ -59,6 +62,25 @@ def test_metrics_close_to_sklearn_on_continuous_scores():
     assert average_precision(histogram) == pytest.approx(
         average_precision_score(labels, scores), abs=1e-3
     )
+
+
+def test_confident_scores_keep_their_order_in_the_top_bins():
+    # A trained detector puts most obstacle pixels (and some rail) just below 1. Here 1 000 bins
+    # (the first version) are 1.5e-3 off scikit-learn's AP, 100 001 bins 6e-5.
+    rng = np.random.default_rng(3)
+    labels = (rng.random(200_000) < 0.1).astype(np.uint8)
+    scores = np.where(
+        labels == 1, 1.0 - rng.exponential(5e-3, labels.size), rng.beta(1.0, 6.0, labels.size)
+    )
+    alarm = rng.random(labels.size) < 0.02  # confident false alarms on the rail
+    scores[alarm] = 1.0 - rng.exponential(5e-3, int(alarm.sum()))
+    scores = np.clip(scores, 0.0, 1.0).astype(np.float32)
+    histogram = ScoreHistogram()
+    histogram.update(scores, labels)
+    assert average_precision(histogram) == pytest.approx(
+        average_precision_score(labels, scores), abs=3e-4
+    )
+    assert pixel_auroc(histogram) == pytest.approx(roc_auc_score(labels, scores), abs=3e-4)
 
 
 def test_perfect_and_inverted_scores():
@@ -84,7 +106,7 @@ def test_roc_endpoints_and_merge():
     roc = roc_curve(both)
     assert (roc.fpr[0], roc.tpr[0]) == (0.0, 0.0)
     assert (roc.fpr[-1], roc.tpr[-1]) == (1.0, 1.0)
-    assert len(roc.fpr) == 1002
+    assert len(roc.fpr) == N_BINS + 1
 
 
 def test_roc_without_positives_is_an_error():

@@ -154,6 +154,53 @@ def test_pasted_obstacles_are_not_railway_on_and_off_the_rails(tmp_path):
     assert (picked == 200).all()  # object_fraction 0: never
 
 
+def test_clean_only_reads_the_twins_of_an_object_folder(tmp_path):
+    from core.config import PatchDataConfig
+    from core.io.images import write_png
+    from core.train.data import _read_folder_crops
+
+    rails = np.zeros((32, 32), np.uint8)
+    rails[:, 8:24] = 1
+    write_png(tmp_path / "f.png", np.full((32, 32, 3), 90, np.uint8))
+    write_png(tmp_path / "f_mask.png", rails)
+    write_png(tmp_path / "f_obstacle.png", np.ones((32, 32), np.uint8))
+    write_png(tmp_path / "c.png", np.full((32, 32, 3), 200, np.uint8))
+    write_png(tmp_path / "c_mask.png", rails)
+    images, masks = _read_folder_crops(tmp_path, 32, clean_only=True)
+    assert images.shape == (1, 32, 32, 3) and (images == 200).all()
+    assert np.array_equal(masks[0], rails)  # railway where the rails are, no obstacle label
+    with pytest.raises(ValueError, match="object_twins"):
+        PatchDataConfig(object_twins=True)  # no objects, so no twins
+
+
+def test_obstacle_halo_relabels_only_nearby_rail():
+    from core.train.data import PatchPools, with_obstacle_halo
+
+    labels = np.zeros((1, 16, 16), np.uint8)
+    labels[0, :, 4:12] = 1
+    labels[0, 8, 8] = 2  # a one-pixel-thin obstacle
+    halo = with_obstacle_halo(labels, 2)
+    assert (halo[0, 6:11, 6:11] == 2).all() and (halo == 2).sum() == 25
+    assert (halo[0, :, :4] == 0).all() and (labels[0, 6, 6] == 1)  # no loss stays; input kept
+    pools = PatchPools(
+        labels[..., None].repeat(3, -1),
+        labels,
+        labels[..., None].repeat(3, -1),
+        {},
+        object_images=labels[..., None].repeat(3, -1),
+        object_masks=labels,
+    )
+    sampling = PatchSamplingConfig(
+        sub_crop=16, scale_jitter=0.0, object_fraction=1.0, obstacle_halo=2
+    )
+    _, target, loss_mask = PatchBatches(pools, sampling, NO_AUGMENT, 1, 0).sample(
+        np.random.default_rng(0)
+    )
+    assert ((target == 0) & (loss_mask == 1)).sum() == 25
+    with pytest.raises(ValueError, match="obstacle_halo"):
+        PatchSamplingConfig(obstacle_halo=-1)
+
+
 def test_object_windows_keep_the_obstacle_in_view():
     from core.train.data import PatchPools
 
@@ -197,6 +244,8 @@ def test_object_bank_keeps_only_the_chosen_groups():
         PatchDataConfig(objects=5, objects_seed=7, val_seed=7)
     with pytest.raises(ValueError, match="objects_per_frame"):
         PatchDataConfig(objects_per_frame=0)
+    with pytest.raises(ValueError, match="negatives_kinds"):
+        PatchDataConfig(negatives_kinds=("imagenet",))
 
 
 def test_object_crops_pass_objects_per_frame_and_keep_the_older_cache_key(tmp_path, monkeypatch):
@@ -217,6 +266,15 @@ def test_object_crops_pass_objects_per_frame_and_keep_the_older_cache_key(tmp_pa
     # One per frame hashes as before the option existed, so those caches are still found.
     older_key = {"objects": 3, "objects_seed": 3000, "objects_bank": 2, "objects_groups": []}
     assert one.parent == cache_dir("patchobjects", {**older_key, "crop_size": 224}, tmp_path)
+
+
+def test_negatives_kinds_enter_the_cache_key_only_when_set():
+    from core.config import PatchDataConfig
+
+    plain = data._patch_data_key(PatchDataConfig())
+    assert "negatives_kinds" not in plain  # caches made before the option keep their hash
+    kinds = data._patch_data_key(PatchDataConfig(negatives_kinds=("procedural",)))
+    assert kinds == {**plain, "negatives_kinds": ["procedural"]}
 
 
 def test_photometric_is_deterministic_and_keeps_shape():
@@ -266,7 +324,7 @@ def test_prepare_patch_pools_uses_the_cache(tmp_path, monkeypatch):
             write_png(out_dir / f"crop{i}_mask.png", mask)
         return []
 
-    def fake_negative_set(seed, n, *, size=224, image_folder=None, workers=1):
+    def fake_negative_set(seed, n, *, size=224, image_folder=None, kinds=(), workers=1):
         images = np.random.default_rng(seed).integers(0, 256, (n, size, size, 3), dtype=np.uint8)
         return images, ["photos"] * (n - 1) + ["scenes"]
 
@@ -289,3 +347,26 @@ def test_prepare_patch_pools_uses_the_cache(tmp_path, monkeypatch):
     assert np.array_equal(pools.negatives, again.negatives)
     assert again.negative_sources == ("photos", "scenes")
     assert pools.description["negative_sources"] == {"photos": 1, "scenes": 1}
+
+    def fake_write_fishy(out_dir, n, seed, **options):
+        from core.io.images import write_png
+
+        rails = np.zeros((32, 32), np.uint8)
+        rails[:, 8:24] = 1
+        for i in range(n):
+            write_png(out_dir / f"f{i}.png", np.full((32, 32, 3), 90, np.uint8))
+            write_png(out_dir / f"f{i}_mask.png", rails)
+            write_png(out_dir / f"f{i}_obstacle.png", rails)
+            write_png(out_dir / f"c{i}.png", np.full((32, 32, 3), 200, np.uint8))
+            write_png(out_dir / f"c{i}_mask.png", rails)
+
+    synth.write_fishy = fake_write_fishy
+    with_twins = PatchDataConfig(
+        crops=3, negatives=2, crop_size=32, objects=2, objects_bank=2, object_twins=True
+    )
+    pools = data.prepare_patch_pools(with_twins, root=tmp_path)
+    assert calls == [3]  # the positives' cache is shared: the twins come from the object folder
+    assert pools.object_images.shape == (2, 32, 32, 3) and (pools.object_images == 90).all()
+    assert pools.images.shape == (5, 32, 32, 3) and (pools.images[3:] == 200).all()
+    assert set(np.unique(pools.masks[3:])) == {0, 1}
+    assert pools.description["object_twins"] == "2 clean twins of the object crops"

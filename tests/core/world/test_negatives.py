@@ -90,3 +90,13 @@ def test_negative_set_does_not_depend_on_the_number_of_workers():
     assert len({image.tobytes() for image in one}) == 6
     with pytest.raises(ValueError, match="n must be"):
         neg.negative_set(5, 0)
+
+
+def test_negative_kinds_keep_only_some_sources():
+    mixed = neg.default_negatives(0, kinds=("procedural",))
+    assert [source.name for source in mixed.sources] == ["procedural"]
+    assert mixed.probabilities.tolist() == [1.0]
+    images, sources = neg.negative_set(5, 4, size=32, kinds=("procedural",))
+    assert images.shape == (4, 32, 32, 3) and sources == ["procedural"] * 4
+    with pytest.raises(ValueError, match="keep none"):
+        neg.default_negatives(0, kinds=("folder",))  # no folder given
