@@ -525,7 +525,6 @@ def default_negatives(
     Raises:
         ValueError: `kinds` keeps none of the available sources.
     """
-    wanted = set(kinds) or {"photos", "procedural", "scenes", "folder"}
     makers: list[tuple[str, Callable[[], NegativeSource], float]] = [
         ("photos", PhotoNegatives, 0.3),
         ("procedural", lambda: ProceduralNegatives(obstacle_seed=seed), 0.35),
@@ -536,9 +535,10 @@ def default_negatives(
         total = sum(weight for _, _, weight in makers)
         makers = [(name, make, 0.5 * weight / total) for name, make, weight in makers]
         makers.append(("folder", lambda: FolderNegatives(image_folder), 0.5))
+    available = [name for name, _, _ in makers]
+    wanted = set(kinds) or set(available)
     kept = [(make(), weight) for name, make, weight in makers if name in wanted]
     if not kept:
-        available = [name for name, _, _ in makers]
         raise ValueError(f"negative kinds {sorted(wanted)} keep none of {available}")
     return MixedNegatives([source for source, _ in kept], [weight for _, weight in kept])
 
