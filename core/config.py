@@ -301,6 +301,20 @@ class AugmentConfig:
         blur: probability of a Gaussian blur with sigma in [0.3, 1.5] px.
         noise: probability of additive Gaussian noise with sigma in [1, 8] grey levels.
         jpeg: probability of a JPEG round trip at quality 30-90.
+        blur_max: largest Gaussian blur sigma, px (real video stills are often softer than 1.5).
+        white_balance: probability of a random white-balance cast (colour constancy: the network
+            must not learn the world's palette). Gains exp(±t) on R / B (colour temperature),
+            exp(g) on G (tint), plus a little per-channel jitter, at constant luminance.
+        white_balance_strength: max |log gain| of the temperature and tint terms.
+        hue: probability of a hue rotation (a rotation of the chroma plane in YIQ; luma kept).
+        hue_deg: max |angle| of that rotation, degrees.
+        greyscale: probability of turning the sample grey (luma in all three channels).
+        motion_blur: probability of a linear motion blur of 3 to ``motion_max`` px, any direction.
+        motion_max: longest motion-blur kernel, px.
+        resample: probability of a 1.5-3x down-and-up resampling (soft, low-resolution footage).
+
+    The options after ``jpeg`` draw nothing from the random stream while they are 0, so recipes
+    that leave them out keep their samples byte for byte.
     """
 
     flip: float = 0.5
@@ -309,11 +323,29 @@ class AugmentConfig:
     blur: float = 0.3
     noise: float = 0.3
     jpeg: float = 0.3
+    blur_max: float = 1.5
+    white_balance: float = 0.0
+    white_balance_strength: float = 0.25
+    hue: float = 0.0
+    hue_deg: float = 30.0
+    greyscale: float = 0.0
+    motion_blur: float = 0.0
+    motion_max: int = 9
+    resample: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("flip", "blur", "noise", "jpeg"):
+        probabilities = ("flip", "blur", "noise", "jpeg", "white_balance", "hue", "greyscale")
+        for name in (*probabilities, "motion_blur", "resample"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"augment.{name} is a probability in [0, 1]")
+        if self.blur_max < 0.3:
+            raise ValueError(f"augment.blur_max must be >= 0.3 px, got {self.blur_max}")
+        if not 0.0 <= self.white_balance_strength <= 1.0:
+            raise ValueError("augment.white_balance_strength is a |log gain| in [0, 1]")
+        if not 0.0 <= self.hue_deg <= 180.0:
+            raise ValueError(f"augment.hue_deg must be in [0, 180], got {self.hue_deg}")
+        if self.motion_max < 3:
+            raise ValueError(f"augment.motion_max must be >= 3 px, got {self.motion_max}")
 
 
 @dataclass(frozen=True, slots=True)

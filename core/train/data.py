@@ -38,6 +38,8 @@ import numpy as np
 import torch
 
 from core.config import AugmentConfig, PatchDataConfig, PatchSamplingConfig, RailMaskDataConfig
+from core.world.colour import apply_gains, greyscale, hue_rotate, random_white_balance_gains
+from core.world.effects import linear_motion_blur
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 CACHE_ROOT = REPO_ROOT / ".cache" / "railsight"
@@ -352,10 +354,22 @@ def _patch_data_key(config: PatchDataConfig) -> dict[str, Any]:
 
 
 def photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConfig) -> np.ndarray:
-    """Colour, gamma, blur, noise and JPEG jitter of one (H, W, 3) uint8 image; returns a copy."""
+    """Colour, gamma, blur, noise and JPEG jitter of one (H, W, 3) uint8 image; returns a copy.
+
+    Order: white balance, hue, greyscale (colour constancy), brightness / contrast / saturation,
+    gamma, Gaussian blur, motion blur, down-up resampling, noise, JPEG.
+    """
     import cv2
 
     x = image.astype(np.float32)
+    # Colour constancy first, in the camera's (linear-ish) space, as a camera's white balance acts.
+    # Each option draws only when it is on, so recipes without it keep their random stream.
+    if config.white_balance > 0 and rng.random() < config.white_balance:
+        x = apply_gains(x, random_white_balance_gains(rng, config.white_balance_strength))
+    if config.hue > 0 and rng.random() < config.hue:
+        x = hue_rotate(x, rng.uniform(-config.hue_deg, config.hue_deg))
+    if config.greyscale > 0 and rng.random() < config.greyscale:
+        x = greyscale(x)
     c = config.colour
     if c > 0:
         brightness = rng.uniform(1 - c, 1 + c)
@@ -369,7 +383,12 @@ def photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConf
         gamma = float(np.exp(rng.uniform(-config.gamma, config.gamma)))
         x = 255.0 * (np.clip(x, 0, 255) / 255.0) ** gamma
     if rng.random() < config.blur:
-        x = cv2.GaussianBlur(x, (0, 0), sigmaX=rng.uniform(0.3, 1.5))
+        x = cv2.GaussianBlur(x, (0, 0), sigmaX=rng.uniform(0.3, config.blur_max))
+    if config.motion_blur > 0 and rng.random() < config.motion_blur:
+        length = rng.uniform(3.0, config.motion_max)
+        x = linear_motion_blur(x, length, rng.uniform(0.0, 180.0))
+    if config.resample > 0 and rng.random() < config.resample:
+        x = _down_up(x, rng.uniform(1.5, 3.0), rng)
     if rng.random() < config.noise:
         x = x + rng.normal(0.0, rng.uniform(1.0, 8.0), size=x.shape).astype(np.float32)
     out = np.clip(x + 0.5, 0, 255).astype(np.uint8)
@@ -380,6 +399,20 @@ def photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConf
         if ok:
             out = cv2.imdecode(encoded, cv2.IMREAD_COLOR)[..., ::-1]
     return np.ascontiguousarray(out)
+
+
+def _down_up(x: np.ndarray, factor: float, rng: np.random.Generator) -> np.ndarray:
+    """Shrink by `factor` (area) and enlarge back (bilinear or bicubic): low-resolution softness."""
+    import cv2
+
+    height, width = x.shape[:2]
+    small = cv2.resize(
+        x,
+        (max(1, round(width / factor)), max(1, round(height / factor))),
+        interpolation=cv2.INTER_AREA,
+    )
+    method = cv2.INTER_LINEAR if rng.random() < 0.5 else cv2.INTER_CUBIC
+    return cv2.resize(small, (width, height), interpolation=method)
 
 
 def _window(rng: np.random.Generator, mask: np.ndarray, side: int) -> tuple[int, int]:

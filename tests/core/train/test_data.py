@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -370,3 +372,69 @@ def test_prepare_patch_pools_uses_the_cache(tmp_path, monkeypatch):
     assert pools.images.shape == (5, 32, 32, 3) and (pools.images[3:] == 200).all()
     assert set(np.unique(pools.masks[3:])) == {0, 1}
     assert pools.description["object_twins"] == "2 clean twins of the object crops"
+
+
+def _colour_spread(images):
+    """Std over samples of the mean R/B ratio: how far white balance moves."""
+    ratios = [
+        img[..., 0].astype(float).mean() / (img[..., 2].astype(float).mean() + 1) for img in images
+    ]
+    return float(np.std(ratios))
+
+
+def test_colour_constancy_options_off_draw_nothing():
+    image = np.random.default_rng(2).integers(0, 256, (24, 24, 3), dtype=np.uint8)
+    plain = AugmentConfig()
+    off = AugmentConfig(white_balance=0.0, hue=0.0, greyscale=0.0, motion_blur=0.0, resample=0.0)
+    a = photometric(image, np.random.default_rng(9), plain)
+    b = photometric(image, np.random.default_rng(9), off)
+    assert np.array_equal(a, b)
+
+
+def test_white_balance_augmentation_casts_colours():
+    grey = np.full((16, 16, 3), 120, np.uint8)
+    config = replace(NO_AUGMENT, white_balance=1.0, white_balance_strength=0.3)
+    outs = [photometric(grey, np.random.default_rng(i), config) for i in range(50)]
+    assert _colour_spread(outs) > 0.08
+    assert (
+        _colour_spread([photometric(grey, np.random.default_rng(i), NO_AUGMENT) for i in range(5)])
+        == 0
+    )
+    a = photometric(grey, np.random.default_rng(3), config)
+    assert np.array_equal(a, photometric(grey, np.random.default_rng(3), config))
+
+
+def test_greyscale_and_hue_augmentation():
+    image = np.random.default_rng(4).integers(0, 256, (16, 16, 3), dtype=np.uint8)
+    grey = photometric(image, np.random.default_rng(0), replace(NO_AUGMENT, greyscale=1.0))
+    assert np.array_equal(grey[..., 0], grey[..., 2])
+    hued = photometric(image, np.random.default_rng(0), replace(NO_AUGMENT, hue=1.0, hue_deg=90.0))
+    assert np.abs(hued.astype(int) - image).mean() > 5
+
+
+def _laplacian_var(image):
+    import cv2
+
+    return float(cv2.Laplacian(image.mean(axis=2), cv2.CV_64F).var())
+
+
+def test_softness_augmentations_lower_the_laplacian_variance():
+    image = np.random.default_rng(5).integers(0, 256, (48, 48, 3), dtype=np.uint8)
+    sharp = _laplacian_var(image)
+    for config in (
+        replace(NO_AUGMENT, motion_blur=1.0),
+        replace(NO_AUGMENT, resample=1.0),
+        replace(NO_AUGMENT, blur=1.0, blur_max=3.0),
+    ):
+        out = photometric(image, np.random.default_rng(1), config)
+        assert out.shape == image.shape and out.dtype == np.uint8
+        assert _laplacian_var(out) < 0.5 * sharp
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("white_balance", 1.5), ("hue_deg", 200.0), ("blur_max", 0.1), ("motion_max", 2)],
+)
+def test_bad_colour_options_are_refused(field, value):
+    with pytest.raises(ValueError, match=f"augment.{field}"):
+        AugmentConfig(**{field: value})
