@@ -12,7 +12,17 @@ import importlib
 import sys
 
 # Order is the order shown by --help.
-COMMANDS = ("data", "train", "railmask", "score", "evaluate", "detect", "probe", "bench")
+COMMANDS = (
+    "data",
+    "train",
+    "railmask",
+    "score",
+    "evaluate",
+    "detect",
+    "probe",
+    "robustness",
+    "bench",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -44,6 +44,8 @@ from core.metrics.pixel import (
 )
 
 Progress = Callable[[int, int], None]
+# on_scored(sample, anomaly map (H, W) float32, evaluation mask (H, W) bool), once per image.
+ScoredHook = Callable[[Any, np.ndarray, np.ndarray], None]
 REQUIRED_KEYS = (
     "auroc",
     "ap",
@@ -168,6 +170,7 @@ def evaluate_samples(
     gt: GroundTruthMode = "flag",
     total: int | None = None,
     progress: Progress | None = None,
+    on_scored: ScoredHook | None = None,
 ) -> dict[str, Any]:
     """Evaluate a detector on samples; see the module docstring for the protocol.
 
@@ -184,6 +187,9 @@ def evaluate_samples(
         gt: ground-truth rule, "flag" or "seed".
         total: number of samples, for progress.
         progress: progress(done, total) after each image.
+        on_scored: on_scored(sample, anomaly_map, eval_mask) after each image is scored, for
+            callers that need more from the maps than this report (`core.robustness`) without
+            scoring every image a second time.
 
     Returns:
         The report dict (keys in `REQUIRED_KEYS` plus roc, f1_grid, per_image, counts_default, ...).
@@ -202,6 +208,8 @@ def evaluate_samples(
     per_image: list[dict[str, Any]] = []
     done = 0
     for sample, scores, eval_mask in _scored_samples(detector, samples):
+        if on_scored is not None:
+            on_scored(sample, scores, eval_mask)
         obstacle = sample.obstacle_mask
         decision = counter.update(
             scores,

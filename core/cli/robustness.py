@@ -1,0 +1,135 @@
+"""`python -m core robustness`: a detector's metrics under a fixed, seeded list of corruptions.
+
+With local-detector weights (e.g. local_rf21) the data is a folder-format crop set and each row
+gives AUROC, F1 and the clean-crop figures (`core.robustness.robustness_report`); with
+``--weights railmask`` (or any rail-mask card) the data is a folder of full frames with their
+exact NAME_mask.png (``python -m core data synth``) and each row gives the proposer's IoU
+(`core.robustness.railmask_report`). ``--list`` prints the corruptions and their parameters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from core.cli.score import add_weights_arguments
+
+
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(v.strip() for v in text.split(",") if v.strip())
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "robustness",
+        help="metrics under a fixed list of image corruptions (white balance, blur, JPEG, ...)",
+        description=__doc__.splitlines()[0],
+    )
+    add_weights_arguments(parser)
+    parser.add_argument(
+        "--data",
+        type=Path,
+        default=None,
+        help="folder-format crop set (local weights) or full frames with NAME_mask.png (railmask)",
+    )
+    parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    parser.add_argument(
+        "--limit", type=int, default=None, help="use only N images, spread evenly over the folder"
+    )
+    parser.add_argument(
+        "--corruptions",
+        type=_names,
+        default=None,
+        help="comma-separated corruption names to run (default: all; see --list)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random corruptions")
+    parser.add_argument(
+        "--list", action="store_true", help="print the corruptions and their parameters, then exit"
+    )
+    parser.set_defaults(func=run)
+
+
+def _is_railmask(args: argparse.Namespace) -> bool:
+    """True when --weights names rail-mask weights (read from the card, no model built)."""
+    from core.io.weights import load_card
+
+    if args.untrained:
+        return False
+    return str(load_card(args.weights).get("model", "")).startswith("railmask")
+
+
+def _set_threads(threads: int | None) -> None:
+    import torch
+
+    if threads is not None:
+        if threads < 1:
+            raise ValueError(f"--threads must be >= 1, got {threads}")
+        torch.set_num_threads(threads)
+
+
+def run(args: argparse.Namespace) -> int:
+    from core.io.images import write_text
+    from core.robustness import (
+        CORRUPTIONS,
+        railmask_report,
+        robustness_report,
+        select_corruptions,
+        spread_indices,
+        table_header,
+        table_row,
+    )
+
+    if args.list:
+        width = max(len(c.name) for c in CORRUPTIONS)
+        for corruption in CORRUPTIONS:
+            print(f"{corruption.name:<{width}}  {corruption.description}")
+        return 0
+    if args.data is None:
+        raise ValueError("--data DIR is required (a folder-format set, or frames for railmask)")
+    if not args.data.is_dir():
+        raise FileNotFoundError(f"{args.data}: no such data folder")
+    select_corruptions(args.corruptions)  # fail on a bad name before loading anything
+    spread_indices(1, args.limit)  # and on a bad --limit
+    is_railmask = _is_railmask(args)
+
+    def print_row(name: str, entry: dict) -> None:
+        print(table_row(name, entry), flush=True)
+
+    start = time.perf_counter()
+    if is_railmask:
+        _set_threads(args.threads)
+        print(f"weights {args.weights} (rail-mask proposer)  data {args.data}  seed {args.seed}")
+        print(table_header("railmask"), flush=True)
+        report = railmask_report(
+            args.data,
+            weights=args.weights,
+            corruptions=args.corruptions,
+            limit=args.limit,
+            seed=args.seed,
+            on_result=print_row,
+        )
+    else:
+        from core.cli.score import detector_from_args
+
+        detector = detector_from_args(args)
+        print(f"weights {detector.name}  data {args.data}  seed {args.seed}")
+        print(table_header("local"), flush=True)
+        report = robustness_report(
+            detector,
+            args.data,
+            corruptions=args.corruptions,
+            limit=args.limit,
+            seed=args.seed,
+            on_result=print_row,
+        )
+    seconds = time.perf_counter() - start
+    report["seconds"] = round(seconds, 1)
+    setting = "" if is_railmask else f", default K_d={report['k']} θ={report['theta']:.2f}"
+    runs = f"{report['n']} images x {len(report['corruptions'])} corruptions"
+    print(f"{runs}{setting}; {seconds:.0f} s")
+    if args.json is not None:
+        write_text(args.json, json.dumps(report, indent=1, allow_nan=False) + "\n")
+        print(f"report written to {args.json}")
+    return 0
