@@ -373,6 +373,10 @@ class PatchDataConfig:
             track); 2 renders ~30 % faster per crop than 1, at fewer distinct scenes.
         object_twins: add the obstacle-free twin of every object crop (written beside it, so it
             costs no rendering) to the positives: the same rail without the obstacle.
+        crop_scale: (low, high) factor on the seed's crop side (2 x rail distance), drawn
+            log-uniform per crop, for the object crops and the validation set
+            (`core.data.synth.write_fishy`); (1, 1) is the seed's rule. Real crops hold anything
+            from a close-up of the track to mostly surroundings (rail_frac 0.16-0.52).
         val_fishy: FishyRails validation crops for the card's metrics and default (K, θ).
         val_seed: seed of the validation set; must differ from `crops_seed`.
     """
@@ -392,6 +396,7 @@ class PatchDataConfig:
     objects_groups: tuple[str, ...] = ()
     objects_per_frame: int = 1
     object_twins: bool = False
+    crop_scale: tuple[float, float] = (1.0, 1.0)
     val_fishy: int = 120
     val_seed: int = 900_000
 
@@ -406,6 +411,10 @@ class PatchDataConfig:
             raise ValueError("data.objects must be >= 0 and data.objects_bank >= 1")
         if self.objects_per_frame < 1:
             raise ValueError("data.objects_per_frame must be >= 1")
+        if len(self.crop_scale) != 2 or not 0 < self.crop_scale[0] <= self.crop_scale[1]:
+            raise ValueError(
+                f"data.crop_scale must be [low, high], 0 < low <= high, got {self.crop_scale}"
+            )
         unknown_kinds = sorted(set(self.negatives_kinds) - set(NEGATIVE_KINDS))
         if unknown_kinds:
             raise ValueError(

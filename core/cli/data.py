@@ -5,6 +5,7 @@ Sub-commands:
     crops    obstacle-free 224 rail crops: from the world (training positives) or from RailSem19
     fishy    FishyRails evaluation crops (obstacle crops + clean twins): world, or RailSem19 + VOC
     preview  a contact sheet of world scenes with their rail masks
+    stats    image statistics of a folder-format set's clean crops vs real footage
 """
 
 from __future__ import annotations
@@ -47,6 +48,16 @@ def _workers(args: argparse.Namespace) -> int:
     return args.workers or default_workers()
 
 
+def _add_world_style(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--world-style",
+        choices=("train", "heldout"),
+        default="train",
+        help="world scenes: 'train' (the training world) or 'heldout' (every scene draws the "
+        "held-out ballast palette, embedded surface and weather; docs/DESIGN.md)",
+    )
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("data", help="generate world data, FishyRails sets and crops")
     sub = parser.add_subparsers(dest="data_command", metavar="SUBCOMMAND", required=True)
@@ -56,6 +67,7 @@ def register(subparsers) -> None:
     synth.add_argument("--n", type=_positive, default=16)
     synth.add_argument("--seed", type=int, default=0)
     synth.add_argument("--size", type=_size, default=(1920, 1080), help="WxH, default 1920x1080")
+    _add_world_style(synth)
     synth.set_defaults(func=run, action="synth")
 
     crops = sub.add_parser("crops", help="obstacle-free rail crops (world, or --railsem19 ROOT)")
@@ -91,6 +103,16 @@ def register(subparsers) -> None:
         help="label a pixel obstacle where the pasted alpha exceeds this (seed rule 0.01, which "
         "includes the faint blurred rim; 0.5 labels what the eye sees as the object)",
     )
+    _add_world_style(fishy)
+    fishy.add_argument(
+        "--crop-scale",
+        type=float,
+        nargs=2,
+        metavar=("LOW", "HIGH"),
+        default=(0.7, 2.4),
+        help="world crops: side = the seed's 2 d times a factor drawn log-uniform in [LOW, HIGH] "
+        "(default 0.7 2.4, close-ups to wide crops as in real footage; 1 1 = the seed's rule)",
+    )
     _add_workers(fishy)
     fishy.set_defaults(func=run, action="fishy")
 
@@ -102,12 +124,63 @@ def register(subparsers) -> None:
     )
     preview.set_defaults(func=run, action="preview")
 
+    stats = sub.add_parser(
+        "stats", help="brightness, contrast, colour, sharpness, rail coverage: world vs real crops"
+    )
+    stats.add_argument("--data", type=Path, required=True, help="folder-format set")
+    stats.add_argument("--json", type=Path, default=None, help="write the figures here")
+    stats.set_defaults(func=run_stats)
+
+
+def _number(value: float) -> str:
+    return f"{value:.3f}" if abs(value) < 1.0 else f"{value:.2f}"
+
+
+def run_stats(args: argparse.Namespace) -> int:
+    from core.world.stats import QUANTILES, REAL_FOOTAGE_QUANTILES, compare_ranges, folder_quantiles
+
+    measured = folder_quantiles(args.data)
+    ranges = compare_ranges(measured.quantiles)
+    labels = " / ".join(f"{q}" for q in QUANTILES)
+    print(f"{args.data}: {measured.n} obstacle-free crops (quantiles {labels} %)")
+    print(f"{'statistic':<10} {'world':<40} {'real':<40} contains")
+    for row in ranges:
+        world = " / ".join(_number(v) for v in measured.quantiles[row.statistic])
+        real = " / ".join(_number(v) for v in REAL_FOOTAGE_QUANTILES[row.statistic])
+        print(f"{row.statistic:<10} {world:<40} {real:<40} {'yes' if row.contains else 'no'}")
+    contained = sum(row.contains for row in ranges)
+    print(f"the world's 5-95 % range contains the real one for {contained} of {len(ranges)}")
+    if args.json is not None:
+        from core.io.images import write_text
+
+        report = {
+            "data": str(args.data),
+            "n": measured.n,
+            "skipped": measured.skipped,
+            "quantiles": list(QUANTILES),
+            "world": {k: list(v) for k, v in measured.quantiles.items()},
+            "real": {k: list(v) for k, v in REAL_FOOTAGE_QUANTILES.items()},
+            "ranges": {
+                row.statistic: {
+                    "world": list(row.world),
+                    "real": list(row.real),
+                    "contains": row.contains,
+                }
+                for row in ranges
+            },
+            "all_contained": contained == len(ranges),
+        }
+        write_text(args.json, json.dumps(report, indent=2, sort_keys=True) + "\n")
+    return 0
+
 
 def run(args: argparse.Namespace) -> int:
     from core.data import synth
 
     if args.action == "synth":
-        stats = synth.write_synth_frames(args.out, args.n, args.seed, size=args.size)
+        stats = synth.write_synth_frames(
+            args.out, args.n, args.seed, size=args.size, world_style=args.world_style
+        )
     elif args.action == "crops":
         if args.railsem19 is not None:
             stats = synth.write_railsem19_crops(
@@ -161,6 +234,8 @@ def run(args: argparse.Namespace) -> int:
                 bank=bank,
                 config=config,
                 workers=_workers(args),
+                world_style=args.world_style,
+                crop_scale=tuple(args.crop_scale),
             ).to_json()
     elif args.action == "preview":
         from core.io.images import write_png

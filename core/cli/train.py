@@ -219,10 +219,12 @@ def validate_local(model, recipe, run_dir: Path, sink) -> tuple[dict, dict | Non
 
     data = recipe.data
     key = {"n": data.val_fishy, "seed": data.val_seed, "kind": "fishy"}
+    if tuple(data.crop_scale) != (1.0, 1.0):  # only when set, so earlier caches stay valid
+        key["crop_scale"] = list(data.crop_scale)
     folder = cache_dir("fishy", key)
     if not _is_complete(folder):
         sink({"phase": "eval", "message": f"writing {data.val_fishy} FishyRails validation crops"})
-        write_fishy(folder / "set", data.val_fishy, data.val_seed)
+        write_fishy(folder / "set", data.val_fishy, data.val_seed, crop_scale=data.crop_scale)
         _mark_complete(folder, key)
     sink({"phase": "eval", "message": "evaluating on the validation set"})
     detector = LocalDetector(model.eval(), {"model": getattr(model, "model_name", "")})

@@ -233,6 +233,25 @@ def boxes_along(
     return boxes
 
 
+def scaled_box(box: CropBox, factor: float, frame_size: tuple[int, int]) -> CropBox | None:
+    """`box` with its side multiplied by `factor` about the same midpoint (not a seed rule).
+
+    The midpoint keeps its place a quarter of the side above the bottom edge; factor 1 gives
+    the seed's box back. A factor below 1 zooms in on the track (more of the crop is track),
+    above 1 zooms out (the track's surroundings, other tracks and the curve ahead come in).
+
+    Returns:
+        The new box, or None when it would leave the frame or be empty.
+    """
+    width, height = _check_frame_size(frame_size)
+    if factor <= 0:
+        raise ValueError(f"crop scale factor must be > 0, got {factor}")
+    left, top, right, bottom = box_around(box.midpoint, box.rail_distance_px * factor)
+    if left < 0 or top < 0 or right > width or bottom > height or right <= left:
+        return None
+    return CropBox(left, top, right, bottom, box.midpoint, box.rail_distance_px)
+
+
 def _pair_lines(pair: Any) -> tuple[Any, Any]:
     if hasattr(pair, "left") and hasattr(pair, "right"):
         return pair.left, pair.right

@@ -32,7 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from core.data.crops import CropBox, crop_boxes_from_pairs, cut_crop, is_main_track, pair_midpoints
+from core.data.crops import (
+    CropBox,
+    crop_boxes_from_pairs,
+    cut_crop,
+    is_main_track,
+    pair_midpoints,
+    scaled_box,
+)
 from core.data.fishyrails import OBSTACLE_LABEL, PasteConfig, fishy_frame, paste_obstacle
 from core.data.folder import Sample, bbox, write_sample
 from core.data.parallel import item_rng, ordered_map
@@ -83,12 +90,18 @@ def _check_size(size: tuple[int, int]) -> tuple[int, int]:
 
 
 def write_synth_frames(
-    out_dir: str | Path, n: int, seed: int, *, size: tuple[int, int] = (1920, 1080)
+    out_dir: str | Path,
+    n: int,
+    seed: int,
+    *,
+    size: tuple[int, int] = (1920, 1080),
+    world_style: str = "train",
 ) -> dict[str, Any]:
     """Render `n` full world frames: NAME.png, NAME_mask.png (0/1) and NAME.json.
 
     NAME.json holds the scene record (``SceneSpec.to_json()``), the rail pairs (frame px) and the
     seed-§1.3 crop boxes of the main track. Names are ``s000000``, ``s000001``, ...
+    `world_style` is `sample_scene`'s ("train", or "heldout" for a held-out-style set).
 
     Returns:
         The stats written to ``stats.json``.
@@ -103,7 +116,9 @@ def write_synth_frames(
     n_crops = 0
     for i in range(n):
         name = f"s{i:06d}"
-        spec = sample_scene(int(rng.integers(SEED_SPACE)), width=width, height=height)
+        spec = sample_scene(
+            int(rng.integers(SEED_SPACE)), width=width, height=height, style=world_style
+        )
         rendered = render(spec)
         pairs = rail_pairs(spec)
         boxes = crop_boxes_from_pairs(pairs, (width, height))
@@ -120,6 +135,7 @@ def write_synth_frames(
     stats = {
         "kind": "synth",
         "seed": int(seed),
+        "world_style": world_style,
         "frames": n,
         "size": [width, height],
         "mean_rail_fraction": float(np.mean(rail_fraction)),
@@ -327,6 +343,8 @@ class _FishyJob:
     min_obstacle_px: int
     min_rail_fraction: float
     config: PasteConfig | None
+    world_style: str = "train"
+    crop_scale: tuple[float, float] = (1.0, 1.0)
 
 
 @dataclass
@@ -358,7 +376,7 @@ def _fishy_frame_positives(frame: int) -> _FramePositives:
     result = _FramePositives(frame, [])
     scene_seed = int(rng.integers(SEED_SPACE))
     try:
-        spec = sample_scene(scene_seed, width=width, height=height)
+        spec = sample_scene(scene_seed, width=width, height=height, style=job.world_style)
         pairs = rail_pairs(spec)
     except ValueError as err:
         # A scene the world cannot build is skipped (and reported), not fatal for the set.
@@ -372,6 +390,11 @@ def _fishy_frame_positives(frame: int) -> _FramePositives:
     take = min(job.obstacles_per_frame, len(usable))
     for k in sorted(int(usable[i]) for i in rng.choice(len(usable), size=take, replace=False)):
         box = boxes[k]
+        if job.crop_scale != (1.0, 1.0):
+            low, high = np.log(job.crop_scale)
+            zoomed = scaled_box(box, float(np.exp(rng.uniform(low, high))), (width, height))
+            if zoomed is not None and len(_foot_candidates(zoomed, points, distances)):
+                box = zoomed
         scale = box.width / job.out  # frame px per crop px
         clean = render(spec, window=box.box, out_size=(job.out, job.out))
         rail_mask = (clean.rail_mask > 0).astype(np.uint8)
@@ -399,6 +422,7 @@ def _fishy_frame_positives(frame: int) -> _FramePositives:
                     "frame": frame,
                     "crop": k,
                     "scene_seed": scene_seed,
+                    "world_style": job.world_style,
                     "crop_box": list(box.box),
                     "category": obstacle.category,
                     "group": obstacle.group,
@@ -436,6 +460,8 @@ def write_fishy(
     attempts: int = 6,
     config: PasteConfig | None = None,
     workers: int = 1,
+    world_style: str = "train",
+    crop_scale: tuple[float, float] = (1.0, 1.0),
 ) -> FishyStats:
     """Write `n` world crops with a pasted obstacle and their `n` clean twins (folder format).
 
@@ -462,15 +488,28 @@ def write_fishy(
         attempts: pasting tries per crop.
         config: PasteConfig.
         workers: processes rendering frames in parallel (1 = in this process).
+        world_style: "train" (the training world) or "heldout" (`sample_scene(..., style=)`:
+            the held-out ballast palette, embedded surface and weather; a held-out-style set).
+        crop_scale: (low, high): each crop's side is the seed's 2 d times a factor drawn
+            log-uniform in this range about the same midpoint (`core.data.crops.scaled_box`;
+            kept at 1 where the bigger box would leave the frame). (1, 1), the default, is the
+            seed's rule; `python -m core data fishy` draws (0.7, 2.4) so that, as in real
+            crops, anything from a close-up of the track to a crop that is mostly surroundings
+            occurs.
 
     Returns:
         FishyStats (also in stats.json).
     """
     n, (width, height) = _check_n(n), _check_size(size)
+    if world_style not in ("train", "heldout"):
+        raise ValueError(f"world_style must be 'train' or 'heldout', got {world_style!r}")
     if obstacles_per_frame < 1:
         raise ValueError(f"obstacles_per_frame must be >= 1, got {obstacles_per_frame}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    crop_scale = (float(crop_scale[0]), float(crop_scale[1]))
+    if not 0 < crop_scale[0] <= crop_scale[1]:
+        raise ValueError(f"crop_scale must be 0 < low <= high, got {crop_scale}")
     job = _FishyJob(
         int(seed),
         (width, height),
@@ -480,6 +519,8 @@ def write_fishy(
         min_obstacle_px,
         min_rail_fraction,
         config,
+        world_style,
+        crop_scale,
     )
     writer = _FishyWriter(Path(out_dir), min_obstacle_px, min_rail_fraction)
     if bank is None:
@@ -530,6 +571,7 @@ def write_fishy(
             "obstacles_per_frame": obstacles_per_frame,
             "min_obstacle_px": min_obstacle_px,
             "min_rail_fraction": min_rail_fraction,
+            "world_style": world_style,
         }
     )
 

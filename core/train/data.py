@@ -39,7 +39,7 @@ import torch
 
 from core.config import AugmentConfig, PatchDataConfig, PatchSamplingConfig, RailMaskDataConfig
 from core.world.colour import apply_gains, greyscale, hue_rotate, random_white_balance_gains
-from core.world.effects import linear_motion_blur
+from core.world.effects import down_up, linear_motion_blur
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 CACHE_ROOT = REPO_ROOT / ".cache" / "railsight"
@@ -312,6 +312,8 @@ def _object_crops(config: PatchDataConfig, root: Path | None, progress: Progress
     }
     if config.objects_per_frame != 1:  # only when set, so caches made before it stay valid
         key["objects_per_frame"] = config.objects_per_frame
+    if tuple(config.crop_scale) != (1.0, 1.0):  # likewise
+        key["crop_scale"] = list(config.crop_scale)
     folder = cache_dir("patchobjects", key, root)
     if not _is_complete(folder):
         from core.data.parallel import default_workers
@@ -328,6 +330,7 @@ def _object_crops(config: PatchDataConfig, root: Path | None, progress: Progress
             obstacles_per_frame=config.objects_per_frame,
             bank=object_bank(config),
             workers=default_workers(),
+            crop_scale=tuple(config.crop_scale),
         )
         _mark_complete(folder, key)
     return folder / "crops"
@@ -388,7 +391,8 @@ def photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConf
         length = rng.uniform(3.0, config.motion_max)
         x = linear_motion_blur(x, length, rng.uniform(0.0, 180.0))
     if config.resample > 0 and rng.random() < config.resample:
-        x = _down_up(x, rng.uniform(1.5, 3.0), rng)
+        factor = rng.uniform(1.5, 3.0)
+        x = down_up(x, factor, cubic=bool(rng.random() < 0.5))
     if rng.random() < config.noise:
         x = x + rng.normal(0.0, rng.uniform(1.0, 8.0), size=x.shape).astype(np.float32)
     out = np.clip(x + 0.5, 0, 255).astype(np.uint8)
@@ -399,20 +403,6 @@ def photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConf
         if ok:
             out = cv2.imdecode(encoded, cv2.IMREAD_COLOR)[..., ::-1]
     return np.ascontiguousarray(out)
-
-
-def _down_up(x: np.ndarray, factor: float, rng: np.random.Generator) -> np.ndarray:
-    """Shrink by `factor` (area) and enlarge back (bilinear or bicubic): low-resolution softness."""
-    import cv2
-
-    height, width = x.shape[:2]
-    small = cv2.resize(
-        x,
-        (max(1, round(width / factor)), max(1, round(height / factor))),
-        interpolation=cv2.INTER_AREA,
-    )
-    method = cv2.INTER_LINEAR if rng.random() < 0.5 else cv2.INTER_CUBIC
-    return cv2.resize(small, (width, height), interpolation=method)
 
 
 def _window(rng: np.random.Generator, mask: np.ndarray, side: int) -> tuple[int, int]:

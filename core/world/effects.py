@@ -66,6 +66,37 @@ def exposure_gamma(image: np.ndarray, exposure: float = 1.0, gamma: float = 1.0)
     return _back(out, was_uint8)
 
 
+def tone_contrast(image: np.ndarray, contrast: float = 1.0, pivot: float = 0.3) -> np.ndarray:
+    """S-shaped tone curve on the luma with slope `contrast` at `pivot`; colours keep their hue.
+
+    Camera picture styles differ this way: a punchy tone curve (contrast > 1) or a flat video
+    profile (< 1). The curve maps luma L to pivot * (L / pivot) ** contrast below the pivot and
+    the same mirrored about (1, 1) above it: 0 stays 0, 1 stays 1, shadows deepen without being
+    crushed to black and highlights approach white without a hard clip. Each pixel's RGB is
+    scaled by new L / old L, so chromaticity and HSV saturation stay as they were (a per-channel
+    curve would also saturate every colour). The pivot 0.3 is about the level of sunlit ballast
+    in the world, so a crop of track mostly changes its spread, not its level.
+
+    Args:
+        image: (H, W, 3); values are clipped to [0, 1] first.
+        contrast: slope at the pivot, > 0 (1 = unchanged).
+        pivot: the luma left in place, in (0, 1).
+    """
+    _check_rgb(image)
+    if contrast <= 0 or not 0.0 < pivot < 1.0:
+        raise ValueError(f"contrast must be > 0 and pivot in (0, 1), got {contrast}, {pivot}")
+    if contrast == 1.0:
+        return image.copy()
+    work, was_uint8 = _as_float(image)
+    work = np.clip(work, 0.0, 1.0)
+    luma = work @ np.array([0.299, 0.587, 0.114], np.float32)  # (H, W)
+    low = pivot * (luma / pivot) ** contrast
+    high = 1.0 - (1.0 - pivot) * (np.clip(1.0 - luma, 0.0, None) / (1.0 - pivot)) ** contrast
+    curved = np.where(luma < pivot, low, high)
+    ratio = np.where(luma > 1e-6, curved / np.maximum(luma, 1e-6), 1.0).astype(np.float32)
+    return _back(np.clip(work * ratio[..., None], 0.0, 1.0), was_uint8)
+
+
 def colour_cast(
     image: np.ndarray, gains: tuple[float, float, float], saturation: float = 1.0
 ) -> np.ndarray:
@@ -123,6 +154,49 @@ def gaussian_blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
     return _back(out, was_uint8)
 
 
+def unsharp_mask(image: np.ndarray, amount: float, radius_px: float = 1.0) -> np.ndarray:
+    """In-camera sharpening: image + amount * (image - Gaussian blur of radius `radius_px`).
+
+    Cameras sharpen their output (stronger in cheap and video cameras), which leaves light and
+    dark halos along edges and lifts fine texture; amount 0 or a radius under 0.2 px (a frame
+    sharpened at 1 px, seen much reduced) leaves the image as it is.
+    """
+    import cv2
+
+    _check_rgb(image)
+    if amount < 0 or radius_px < 0:
+        raise ValueError(f"sharpening amount and radius must be >= 0, got {amount}, {radius_px}")
+    if amount == 0 or radius_px < 0.2:
+        return image.copy()
+    work, was_uint8 = _as_float(image)
+    soft = cv2.GaussianBlur(work, (0, 0), sigmaX=radius_px, borderType=cv2.BORDER_REFLECT)
+    # The camera writes its output after sharpening: overshoots clip at black and white.
+    return _back(np.clip(work + amount * (work - soft), 0.0, 1.0), was_uint8)
+
+
+def down_up(image: np.ndarray, factor: float, *, cubic: bool = False) -> np.ndarray:
+    """Shrink by `factor` (area averaging) and enlarge back: the softness of low-resolution video.
+
+    Args:
+        image: (H, W, 3) uint8 or float.
+        factor: > 1; detail finer than `factor` px is lost.
+        cubic: enlarge bicubically (else bilinearly).
+    """
+    import cv2
+
+    _check_rgb(image)
+    if factor <= 1.0:
+        raise ValueError(f"down-up factor must be > 1, got {factor}")
+    height, width = image.shape[:2]
+    small = cv2.resize(
+        image,
+        (max(1, round(width / factor)), max(1, round(height / factor))),
+        interpolation=cv2.INTER_AREA,
+    )
+    method = cv2.INTER_CUBIC if cubic else cv2.INTER_LINEAR
+    return cv2.resize(small, (width, height), interpolation=method)
+
+
 def linear_motion_blur(image: np.ndarray, length_px: float, angle_deg: float) -> np.ndarray:
     """Box blur along a line of `length_px` at `angle_deg` (0 = horizontal)."""
     import cv2
@@ -143,7 +217,7 @@ def linear_motion_blur(image: np.ndarray, length_px: float, angle_deg: float) ->
 
 
 def zoom_blur(
-    image: np.ndarray, strength: float, centre_xy: tuple[float, float], steps: int = 6
+    image: np.ndarray, strength: float, centre_xy: tuple[float, float], steps: int | None = None
 ) -> np.ndarray:
     """Radial blur of a forward-moving camera: average of copies scaled about `centre_xy`.
 
@@ -152,7 +226,8 @@ def zoom_blur(
         strength: total relative scale change (0.01 = 1 %); a pixel at distance r from the centre
             is smeared over r * strength px.
         centre_xy: focus of expansion (usually the vanishing point of the track), array px.
-        steps: number of scaled copies.
+        steps: number of scaled copies; None: about one per 1.5 px of the longest smear in the
+            array (6 to 24), so a long smear is a streak, not a few ghost copies.
     """
     import cv2
 
@@ -163,6 +238,9 @@ def zoom_blur(
     h, w = work.shape[:2]
     acc = np.zeros_like(work)
     cx, cy = centre_xy
+    if steps is None:
+        reach = max(math.hypot(x - cx, y - cy) for x in (0, w - 1) for y in (0, h - 1))
+        steps = int(np.clip(math.ceil(reach * strength / 1.5), 6, 24))
     for k in range(steps):
         scale = 1.0 - strength * k / max(steps - 1, 1)
         matrix = np.array([[scale, 0, cx * (1 - scale)], [0, scale, cy * (1 - scale)]], np.float32)

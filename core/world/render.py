@@ -285,9 +285,7 @@ def _plane_prim(
     v = np.asarray(vertices, np.float64)
     centroid = v.mean(axis=0)
     # Newell's method: robust normal of a planar polygon.
-    normal = np.zeros(3)
-    for a, b in zip(v, np.roll(v, -1, axis=0), strict=True):
-        normal += np.cross(a, b)
+    normal = np.cross(v, np.roll(v, -1, axis=0)).sum(axis=0)
     norm = np.linalg.norm(normal)
     normal = normal / norm if norm > 1e-12 else np.array([0.0, -1.0, 0.0])
     if np.dot(normal, camera_centre - centroid) < 0:
@@ -316,6 +314,7 @@ class _World:
     prims: tuple[_Prim, ...]
     wires: tuple[_Wire, ...]
     shadows: tuple[tuple[np.ndarray, float], ...]  # ground polygons (K, 2) and strength
+    leafy: tuple[tuple[np.ndarray, float], ...]  # foliage shadows: the same, dappled by light gaps
     tunnels: tuple[tuple[np.ndarray, np.ndarray, Tunnel], ...]  # portal point, tangent, spec
     sun: np.ndarray
     rain: np.ndarray
@@ -330,6 +329,20 @@ def _wall_shadow(base: np.ndarray, height: float, sun: np.ndarray) -> np.ndarray
     return np.array([base[0], base[1], base[1] + shift, base[0] + shift])
 
 
+def _cast_on_ground(points: np.ndarray, sun: np.ndarray) -> np.ndarray:
+    """Where sunlight throws points (N, 3) onto the ground Z = 0: (N, 2)."""
+    return points[:, :2] - points[:, 2:3] * (sun[None, :2] / sun[2])
+
+
+def _strip(line_xy: np.ndarray, width_m: float) -> np.ndarray:
+    """Ground polygon (2N, 2) of a band `width_m` wide along a polyline (N, 2)."""
+    step = np.gradient(line_xy, axis=0)
+    normal = np.stack([step[:, 1], -step[:, 0]], axis=1)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-9)
+    half = 0.5 * width_m * normal
+    return np.concatenate([line_xy - half, (line_xy + half)[::-1]])
+
+
 def _build_world(spec: SceneSpec) -> _World:
     camera = spec.camera
     centre = camera.centre_world
@@ -341,14 +354,17 @@ def _build_world(spec: SceneSpec) -> _World:
     prims: list[_Prim] = []
     wires: list[_Wire] = []
     shadows: list[tuple[np.ndarray, float]] = []
+    leafy: list[tuple[np.ndarray, float]] = []
     tunnels: list[tuple[np.ndarray, np.ndarray, Tunnel]] = []
     rng = np.random.default_rng(spec.texture_seed)
 
-    def wall_shadow(points: np.ndarray, height: float, strength: float = 0.85) -> None:
+    def wall_shadow(
+        points: np.ndarray, height: float, strength: float = 0.85, foliage: bool = False
+    ) -> None:
         if has_sun:
             poly = _wall_shadow(points[:, :2], height, sun)
             if poly is not None:
-                shadows.append((poly, strength))
+                (leafy if foliage else shadows).append((poly, strength))
 
     mast_s: list[float] = []
     for obj in spec.objects:
@@ -390,6 +406,8 @@ def _build_world(spec: SceneSpec) -> _World:
                     p1 = placer.points(obj.s_m, target, z_end)[0]
                     arm = np.array([p0, p1, p1 + [0, 0, thick], p0 + [0, 0, thick]])
                     prims.append(_plane_prim(arm, obj.colour, "metal", centre, key_bias=-0.02))
+                    if has_sun:  # the cantilever's shadow reaches over the track
+                        shadows.append((_cast_on_ground(arm, sun), 0.6))
             else:
                 top = base + [0, 0, obj.height_m - 0.6]
                 arm = np.array(
@@ -512,7 +530,10 @@ def _build_world(spec: SceneSpec) -> _World:
                 )
                 prims.append(_plane_prim(poly, colour, "foliage", centre, seed=obj.seed))
                 wall_shadow(
-                    placer.points([sa, sb], [lat[-1], lat[0]], 0.0), float(heights.mean()), 0.85
+                    placer.points([sa, sb], [lat[-1], lat[0]], 0.0),
+                    float(heights.mean()),
+                    0.85,
+                    foliage=True,
                 )
         elif isinstance(obj, Bush):
             t, n = placer.frame_at(obj.s_m)
@@ -528,6 +549,7 @@ def _build_world(spec: SceneSpec) -> _World:
                 np.array([base - 0.5 * obj.width_m * n, base + 0.5 * obj.width_m * n]),
                 obj.height_m,
                 0.45,
+                foliage=True,
             )
         elif isinstance(obj, Fence):
             if obj.style == "wall":
@@ -603,6 +625,14 @@ def _build_world(spec: SceneSpec) -> _World:
                     0.75,
                 )
             )
+            if has_sun:
+                # A 1-2 cm wire under a 0.5 deg sun: a soft line ~1 cm + 0.9 % of its height wide,
+                # faint because the penumbra is wider than the umbra.
+                for wire in wires[-2:]:
+                    z = float(wire.points[:, 2].mean())
+                    width = 0.012 + 0.0093 * z
+                    line = _cast_on_ground(wire.points, sun)
+                    shadows.append((_strip(line, width), min(0.45, 0.45 * 0.04 / width)))
 
     rain = np.zeros((0, 5))
     if spec.weather.rain > 0:
@@ -613,7 +643,9 @@ def _build_world(spec: SceneSpec) -> _World:
             spec.weather.rain_angle_deg,
         )
     prims.sort(key=lambda p: -p.key)
-    return _World(fields, tuple(prims), tuple(wires), tuple(shadows), tuple(tunnels), sun, rain)
+    return _World(
+        fields, tuple(prims), tuple(wires), tuple(shadows), tuple(leafy), tuple(tunnels), sun, rain
+    )
 
 
 def _replace_key(prim: _Prim, key: float) -> _Prim:
@@ -661,7 +693,8 @@ def _clip_near(points_cam: np.ndarray, near: float = 0.3) -> np.ndarray:
 
 def _project_polygon(camera: Camera, vertices: np.ndarray, grid: _Grid) -> np.ndarray | None:
     """World polygon -> padded-grid px (K', 2), clipped at the near plane; None if invisible."""
-    cam = (vertices - camera.centre_world) @ camera.rotation.T
+    rotation, centre = _camera_frame(camera)
+    cam = (vertices - centre) @ rotation.T
     cam = _clip_near(cam)
     if len(cam) < 3:
         return None
@@ -669,6 +702,42 @@ def _project_polygon(camera: Camera, vertices: np.ndarray, grid: _Grid) -> np.nd
     cx, cy = camera.principal_point
     uv = np.stack([camera.fx * x + cx, camera.fy * y + cy], axis=1)
     return grid.to_grid(uv)
+
+
+@functools.lru_cache(maxsize=8)
+def _camera_frame(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """(rotation (3, 3), centre (3,)) of a camera, computed once (read-only; called per polygon)."""
+    rotation, centre = camera.rotation, camera.centre_world
+    rotation.flags.writeable = False
+    centre.flags.writeable = False
+    return rotation, centre
+
+
+def _outside_grid(camera: Camera, vertices: np.ndarray, grid: _Grid) -> bool:
+    """Say whether a polygon (K, 3) surely misses the grid.
+
+    True when all its vertices lie behind the camera, or all in front and projected beyond one
+    side of the grid (with a 15 % margin for the edges, which radial distortion bends). A cheap
+    test on the vertices only, so that a 224 crop does not densify and project every
+    mast, tree and shadow of the scene.
+    """
+    rotation, centre = _camera_frame(camera)
+    cam = (vertices - centre) @ rotation.T
+    z = cam[:, 2]
+    if (z < 0.3).all():
+        return True
+    if (z < 0.3).any():
+        return False
+    x, y = camera.distort(cam[:, 0] / z, cam[:, 1] / z)
+    cx, cy = camera.principal_point
+    uv = grid.to_grid(np.stack([camera.fx * x + cx, camera.fy * y + cy], axis=1))
+    pad_x, pad_y = 0.15 * camera.width * grid.sx, 0.15 * camera.height * grid.sy
+    return bool(
+        uv[:, 0].max() < -pad_x
+        or uv[:, 0].min() > grid.width + pad_x
+        or uv[:, 1].max() < -pad_y
+        or uv[:, 1].min() > grid.height + pad_y
+    )
 
 
 def _densify(vertices: np.ndarray, max_edge_m: float) -> np.ndarray:
@@ -765,6 +834,14 @@ def _shade_ground(
         other = _ramp((0.20, 0.17, 0.10), (0.55, 0.48, 0.33), value)
         colour = _lerp(colour, other, 0.6 * patch * (0.3 + 0.7 * huge))
     colour *= (0.8 + 0.4 * huge)[:, None]
+    snow_patch = None
+    if ground.snow_cover > 0 and surface != "snow":
+        # Old snow lies in drifts: a smooth few-metre field decides where, cover how much.
+        snow_patch = 0.65 * tex.lookup(texture("fine1"), x, y, 7.0, fp, slot=12, smooth=True)
+        snow_patch += 0.35 * large
+        lie = 1.0 - 0.8 * ground.snow_cover
+        lying = _smoothstep(lie, lie + 0.1, snow_patch)
+        colour = _lerp(colour, _snow_rgb(value), lying)
 
     rail_flag = np.zeros(n, bool)
     if not world.fields:
@@ -814,6 +891,7 @@ def _shade_ground(
         photo = tex.lookup(texture("gravel"), xn, yn, gravel_tile, fpn, slot=5)
         stones = tex.stone_weight * stones + (1.0 - tex.stone_weight) * photo
     gravel[near] = stones
+    dist_h = np.hypot(x, y)
     stone_tone = np.zeros(n, np.float32)
     stone_tone[near] = (
         tex.lookup(texture("stones_tone"), xn, yn, stone_tile, fp_tap, slot=8, smooth=True) - 0.5
@@ -842,17 +920,22 @@ def _shade_ground(
         b_colour *= (1.0 + 0.5 * tex.stone_hue_spread * tone)[:, None]
         b_colour *= 1.0 + tex.stone_hue_spread * tone[:, None] * _WARM_AXIS[None, :]
         b_colour *= (0.88 + 0.24 * lrg)[:, None]
-        if tex.weeds > 0:  # grass tufts, weeds and dead leaves in the cribs and on the shoulders
+        if tex.weeds > 0 or ground.overgrowth > 0:
+            # Grass tufts, weeds and dead leaves in the cribs and on the shoulders; overgrowth
+            # (little-used lines) is densest between the rails, where no one sprays or walks.
+            amount = tex.weeds + 1.5 * ground.overgrowth * (0.5 + 0.5 * near_rails)
             # Smooth noise places the tufts (~0.3 m); rough noise frays their edges into blades.
             clump = tex.lookup(
                 texture(f"noise{tex.noise_ids[2]}"), xn, yn, 2.5, fpn, slot=10, smooth=True
             )
             blades = tex.lookup(texture("fine3"), xn, yn, 0.8, fpn, slot=11, smooth=True)
             tuft = clump + 0.35 * (blades - 0.5) + 0.2 * (lrg - 0.5)
-            weed = _smoothstep(0.78 - 0.25 * tex.weeds, 0.9 - 0.25 * tex.weeds, tuft)
+            weed = _smoothstep(0.78 - 0.25 * amount, 0.9 - 0.25 * amount, tuft)
             green = _ramp((0.08, 0.11, 0.04), (0.36, 0.42, 0.17), grv)
             dead = _ramp((0.14, 0.10, 0.05), (0.48, 0.38, 0.22), grv)
-            plant = _lerp(green, dead, _smoothstep(0.4, 0.7, huge[near]))
+            # Weeds that grow through the ballast are alive; tufts in the cribs often dry.
+            withered = _smoothstep(0.4, 0.7, huge[near]) * (1.0 - 0.7 * ground.overgrowth)
+            plant = _lerp(green, dead, withered)
             b_colour = _lerp(b_colour, plant, np.clip(weed, 0.0, 0.95))
         # Dust: fine light-brown powder settles in patches, mostly on the shoulders.
         dust_patch = _smoothstep(0.5, 0.8, huge[near] * 0.5 + lrg * 0.5)
@@ -872,14 +955,27 @@ def _shade_ground(
                 centre = np.maximum(centre, 1.0 - _smoothstep(0.15, 0.6, ad))
             oil = tex.oil * centre * _smoothstep(0.3, 0.7, lrg)
             b_colour *= (1.0 - 0.6 * oil)[:, None]
+        if ground.wetness > 0:
+            b_colour = _wet_stones(b_colour, grv, dist_h[near], ground.wetness, spec.sky.horizon)
         if ground.snow_cover > 0:
-            snow = _smoothstep(
-                1.0 - ground.snow_cover, 1.15 - ground.snow_cover, 0.5 * grv + 0.5 * lrg
-            )
-            b_colour = _lerp(b_colour, np.full((m, 3), 0.9, np.float32), snow)
+            if snow_patch is None:  # snowfield scenes: snow on the stone tops everywhere
+                snow = _smoothstep(
+                    1.0 - ground.snow_cover, 1.15 - ground.snow_cover, 0.5 * grv + 0.5 * lrg
+                )
+            else:  # patchy old snow, lying longest between the rails; stone tops poke through
+                field = 0.3 * grv + 0.7 * snow_patch[near] + 0.2 * near_rails
+                snow = _smoothstep(1.0 - ground.snow_cover, 1.12 - ground.snow_cover, field)
+            b_colour = _lerp(b_colour, _snow_rgb(grv), snow)
         colour[near] = _lerp(colour[near], b_colour, ballast_w)
+    else:
+        colour[near] = _embedded_bed(spec, locals_, near, g, tex, colour[near], large[near])
+    if ground.markings.any:
+        colour = _paint_markings(ground.markings, locals_[0], g, colour, large)
+    leaf_a = leaf_rgb = None
+    if ground.leaves > 0:
+        leaf_a, leaf_rgb = _leaf_litter(ground.leaves, g, tex, large)
+        colour = _lerp(colour, leaf_rgb, leaf_a)
 
-    dist_h = np.hypot(x, y)
     for field_, loc in zip(world.fields, locals_, strict=True):
         track_spec = field_.spec
         half_outer = field_.half_outer
@@ -942,13 +1038,17 @@ def _shade_ground(
                 base = _ramp((0.07, 0.055, 0.04), (0.36, 0.28, 0.2), grain)
                 base *= (0.7 + 0.5 * own)[:, None] * (1.0 - 0.3 * stain - 0.1 * ends)[:, None]
             if ground.snow_cover > 0:
-                base = _lerp(
-                    base,
-                    np.full((len(sel), 3), 0.9, np.float32),
-                    np.full(len(sel), 0.7 * ground.snow_cover, np.float32),
-                )
+                if snow_patch is None:
+                    on_top = np.full(len(sel), 0.7 * ground.snow_cover, np.float32)
+                else:  # flat sleeper tops hold the patchy snow as sheets
+                    lie = 1.05 - ground.snow_cover
+                    on_top = 0.95 * _smoothstep(lie, lie + 0.1, snow_patch[sel] + 0.1)
+                base = _lerp(base, np.full((len(sel), 3), 0.9, np.float32), on_top)
             col = _lerp(col, base * 0.72, face_cov)
             col = _lerp(col, base, top_cov)
+            if leaf_a is not None:  # leaves lie on the sleepers too (the ballast's were covered)
+                on_sleeper = np.clip(top_cov + face_cov, 0.0, 1.0)
+                col = _lerp(col, leaf_rgb[sel], leaf_a[sel] * on_sleeper)
             # Fastenings (clips and plates) on each sleeper next to the rail feet.
             clip_s = _periodic_coverage(phase, f_s, period, 0.25 * width, 0.75 * width)
             inner = gauge / 2.0
@@ -1049,6 +1149,141 @@ def _neutral_stone(colour) -> np.ndarray:
     axis = axis / np.linalg.norm(axis)
     warm = float(np.clip(chroma @ axis, -0.04, 0.12))
     return np.clip(grey + warm * axis, 0.0, 1.0).astype(np.float32)
+
+
+_SNOW = np.array([0.86, 0.88, 0.92], np.float32)
+# Autumn leaf colours, from fresh to rotten (a leaf's tone picks a point on this ramp).
+_LEAF_YELLOW = np.array([0.62, 0.50, 0.10], np.float32)
+_LEAF_ORANGE = np.array([0.55, 0.24, 0.06], np.float32)
+_LEAF_BROWN = np.array([0.22, 0.13, 0.06], np.float32)
+
+
+def _snow_rgb(value: np.ndarray) -> np.ndarray:
+    """Snow colour (N, 3) with a little relief shading from a texture value (N,) in [0, 1]."""
+    return _SNOW[None, :] * (0.88 + 0.14 * value)[:, None]
+
+
+def _footprint_sd(g: dict[str, np.ndarray], loc: dict[str, np.ndarray], idx=slice(None)):
+    """Pixel footprint extent (N,) along a track's d (across) and s (along), metres."""
+    ax, ay, bx, by = g["ax"][idx], g["ay"][idx], g["bx"][idx], g["by"][idx]
+    tx, ty = loc["tx"][idx], loc["ty"][idx]
+    f_d = np.maximum(np.abs(ax * ty - ay * tx) + np.abs(bx * ty - by * tx), 1e-4)
+    f_s = np.maximum(np.abs(ax * tx + ay * ty) + np.abs(bx * tx + by * ty), 1e-4)
+    return f_d, f_s
+
+
+def _wet_stones(
+    stones: np.ndarray, relief: np.ndarray, distance_m: np.ndarray, wetness: float, sky
+) -> np.ndarray:
+    """Wet ballast (N, 3): darker, more saturated stones whose tops reflect the sky.
+
+    The reflection grows towards grazing view (Fresnel), so the far ballast looks glossier.
+    """
+    grey = stones.mean(axis=1, keepdims=True)
+    wet = (grey + (stones - grey) * (1.0 + 0.6 * wetness)) * (1.0 - 0.3 * wetness)
+    fresnel = 0.25 + 0.75 * _smoothstep(3.0, 40.0, distance_m)
+    gloss = wetness * fresnel * _smoothstep(0.6, 0.9, relief)
+    return np.clip(wet + 0.45 * gloss[:, None] * np.asarray(sky, np.float32)[None, :], 0.0, None)
+
+
+def _embedded_bed(
+    spec: SceneSpec,
+    locals_: list[dict[str, np.ndarray]],
+    near: np.ndarray,
+    g: dict[str, np.ndarray],
+    tex: _Textures,
+    colour: np.ndarray,
+    large: np.ndarray,
+) -> np.ndarray:
+    """Colour (M, 3) of the `near` ground points of an embedded (tram) track.
+
+    Within `embed_half_m` of any track centre line the track-bed material replaces the
+    surroundings: asphalt, cobbles (setts in rows across the track), block paving, lawn or cast
+    concrete slabs with joints across the track and along it beside the rails.
+    """
+    ground = spec.ground
+    xn, yn, fpn = g["x"][near], g["y"][near], g["footprint"][near]
+    half = ground.embed_half_m
+    band = np.zeros(len(near), np.float32)
+    for loc in locals_:
+        ad = np.where(loc["ok"][near], np.abs(loc["d"][near]), 1e3)
+        band = np.maximum(band, 1.0 - _smoothstep(half - 0.03, half + 0.03, ad))
+    main = locals_[0]
+    s, d = main["s"][near], main["d"][near]
+    kind = ground.embedded
+    if kind == "asphalt":
+        value = tex.lookup(texture("asphalt"), xn, yn, 2.5, fpn, slot=12)
+    elif kind == "cobbles":
+        value = tex.lookup(texture("cobbles"), d, s, 2.0, fpn, slot=12, rot=False)
+    elif kind == "paving":
+        value = tex.lookup(texture("paving"), d, s, 1.6, fpn, slot=12, rot=False)
+    elif kind == "grass":
+        blades = tex.lookup(texture("grass"), xn, yn, 0.7, fpn, slot=12)
+        clumps = tex.lookup(texture("fine3"), xn, yn, 6.0, fpn, slot=13, smooth=True)
+        value = 0.7 * blades + 0.3 * clumps
+    else:  # concrete slabs
+        f_d, f_s = _footprint_sd(g, main, near)
+        period = 2.5 + 0.25 * (spec.texture_seed % 7)
+        grain = tex.lookup(texture("fine2"), xn, yn, 2.0, fpn, slot=12)
+        stain = tex.lookup(texture("fine1"), xn, yn, 6.0, fpn, slot=13, smooth=True)
+        index = np.floor(s / period)
+        own = np.modf(np.abs(np.sin(index * 78.233 + 1.3) * 43758.547))[0].astype(np.float32)
+        across = _periodic_coverage(s, f_s, period, 0.0, 0.02)
+        joint_d = 0.7175 + 0.07 + 0.3
+        along = _interval_coverage(np.abs(d), f_d, joint_d, joint_d + 0.02)
+        value = 0.5 + 0.25 * grain + 0.2 * own - 0.15 * _smoothstep(0.55, 0.8, stain)
+        value = value * (1.0 - 0.65 * np.maximum(across, along))
+    rgb = _ramp(ground.embed_dark, ground.embed_light, np.clip(value, 0.0, 1.0))
+    rgb *= (0.88 + 0.24 * large)[:, None]
+    return _lerp(colour, rgb, band)
+
+
+def _paint_markings(markings, loc, g, colour: np.ndarray, large: np.ndarray) -> np.ndarray:
+    """Lane lines and zebra crossings painted over ground colours (N, 3), in main-track (s, d)."""
+    s, d = loc["s"], loc["d"]
+    f_d, f_s = _footprint_sd(g, loc)
+    paint = np.zeros(len(s), np.float32)
+    half_w = markings.lane_width_m / 2.0
+    for offset in markings.lane_offsets_m:
+        line = _interval_coverage(d, f_d, offset - half_w, offset + half_w)
+        if markings.dash_m > 0:
+            period = markings.dash_m + markings.gap_m
+            line *= _periodic_coverage(s, f_s, period, 0.0, markings.dash_m)
+        paint = np.maximum(paint, line)
+    stripe = markings.zebra_stripe_m
+    for s0 in markings.zebra_s_m:
+        along = _interval_coverage(s, f_s, s0, s0 + markings.zebra_length_m)
+        if not along.any():
+            continue
+        bars = _periodic_coverage(d + markings.zebra_half_m, f_d, 2.0 * stripe, 0.0, stripe)
+        bars *= _interval_coverage(d, f_d, -markings.zebra_half_m, markings.zebra_half_m)
+        paint = np.maximum(paint, along * bars)
+    # Paint wears off in patches (traffic), never quite to nothing.
+    paint *= loc["ok"] * (0.75 + 0.25 * large)
+    rgb = np.asarray(markings.colour, np.float32)[None, :] * (0.9 + 0.15 * large)[:, None]
+    return _lerp(colour, rgb, paint)
+
+
+def _leaf_litter(
+    amount: float, g: dict[str, np.ndarray], tex: _Textures, large: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fallen leaves over ground points: coverage (N,) in [0, 1) and colour (N, 3).
+
+    Leaves gather in drifts (a smooth noise field against `amount`); far away the mip chain
+    averages single leaves into a brown-orange tint of the right density.
+    """
+    x, y, fp = g["x"], g["y"], g["footprint"]
+    cover = tex.lookup(texture("leaves"), x, y, 1.5, fp, slot=14)
+    tone = tex.lookup(texture("leaves_tone"), x, y, 1.5, fp, slot=14)
+    drift = tex.lookup(texture("fine0"), x, y, 9.0, fp, slot=15, smooth=True)
+    density = _smoothstep(1.0 - amount, 1.3 - amount, 0.6 * drift + 0.4 * large)
+    t = np.clip(tone / np.maximum(cover, 0.05), 0.0, 1.0)  # mean tone of the leaves seen
+    rgb = _lerp(
+        _lerp(np.broadcast_to(_LEAF_YELLOW, (len(x), 3)), _LEAF_ORANGE, np.clip(2 * t, 0, 1)),
+        _LEAF_BROWN,
+        np.clip(2 * t - 1, 0, 1),
+    )
+    return np.clip(cover * density, 0.0, 0.97), rgb
 
 
 def _face_cov(phase: np.ndarray, f_s: np.ndarray, period: float, face: np.ndarray) -> np.ndarray:
@@ -1215,6 +1450,8 @@ def _draw_objects(
     u_all, v_all = grid.frame_coords()
     scale = 0.5 * (grid.sx + grid.sy)
     for prim in world.prims:
+        if _outside_grid(camera, prim.vertices, grid):
+            continue
         outline = _project_polygon(camera, _densify(prim.vertices, 25.0), grid)
         if outline is None:
             continue
@@ -1307,14 +1544,32 @@ def _draw_wires(spec: SceneSpec, world: _World, grid: _Grid, image: np.ndarray, 
         image[r0:r1] += (rgb - image[r0:r1]) * a
 
 
-def _shadow_layer(spec: SceneSpec, world: _World, grid: _Grid) -> np.ndarray:
+def _shadow_layer(
+    spec: SceneSpec, world: _World, grid: _Grid, polygons: tuple | None = None
+) -> np.ndarray:
+    """(h, w) float32 shadow strength in [0, 1] of ground polygons (default: the hard shadows)."""
     import cv2
 
-    h, w = grid.height, grid.width
+    polygons = world.shadows if polygons is None else polygons
+    sigma = max(0.8, 1.5 * 0.5 * (grid.sx + grid.sy))
+    # Drawn on a border as wide as the blur reaches, so a window's shadow edges match the frame's.
+    pad = int(math.ceil(3.0 * sigma)) + 1
+    padded = _Grid(
+        grid.x0,
+        grid.y0,
+        grid.sx,
+        grid.sy,
+        grid.width + 2 * pad,
+        grid.height + 2 * pad,
+        grid.margin + pad,
+    )
+    h, w = padded.height, padded.width
     layer = np.zeros((h, w), np.float32)
-    for poly, strength in world.shadows:
+    for poly, strength in polygons:
         pts3 = np.concatenate([poly, np.zeros((len(poly), 1))], axis=1)
-        outline = _project_polygon(spec.camera, _densify(pts3, 10.0), grid)
+        if _outside_grid(spec.camera, pts3, padded):
+            continue
+        outline = _project_polygon(spec.camera, _densify(pts3, 10.0), padded)
         if outline is None:
             continue
         x0 = max(int(math.floor(outline[:, 0].min())), 0)
@@ -1328,10 +1583,9 @@ def _shadow_layer(spec: SceneSpec, world: _World, grid: _Grid) -> np.ndarray:
         cv2.fillPoly(canvas, [pts.astype(np.int32)], 255, cv2.LINE_AA, shift=4)
         region = layer[y0:y1, x0:x1]
         np.maximum(region, canvas.astype(np.float32) * (strength / 255.0), out=region)
-    if world.shadows:
-        sigma = max(0.8, 1.5 * 0.5 * (grid.sx + grid.sy))
+    if polygons:
         layer = cv2.GaussianBlur(layer, (0, 0), sigma)
-    return layer
+    return np.ascontiguousarray(layer[pad : pad + grid.height, pad : pad + grid.width])
 
 
 def _lighting(spec: SceneSpec, world: _World) -> dict[str, object]:
@@ -1519,6 +1773,11 @@ def _render_grid(
         }
         albedo, rail_g = _shade_ground(spec, world, g, tex)
         shadow = _shadow_layer(spec, world, grid).ravel()[gi]
+        if world.leafy:
+            # Sun through foliage: the shadow of trees and bushes has bright gaps (~0.5 m).
+            leafy = _shadow_layer(spec, world, grid, world.leafy).ravel()[gi]
+            gaps = tex.lookup(texture("fine0"), px, py, 6.0, g["footprint"], slot=15, smooth=True)
+            shadow = np.maximum(shadow, leafy * (1.0 - 0.75 * _smoothstep(0.55, 0.75, gaps)))
         if spec.ground.wetness > 0:
             albedo *= 1.0 - 0.35 * spec.ground.wetness
         illum = light["ambient_rgb"][None, :] * (1.0 - 0.25 * shadow[:, None])
@@ -1571,6 +1830,8 @@ def _render_grid(
     rail_mask = (rail.reshape(h, w) & ~occluded).astype(np.uint8)
 
     if effects:
+        if spec.weather.mist > 0:
+            image = _ground_mist(spec, image, depth, rays.reshape(h, w, 3))
         image = _apply_effects(spec, world, grid, image, depth, rays.reshape(h, w, 3))
     else:
         image = fx.to_uint8(image)
@@ -1580,6 +1841,28 @@ def _render_grid(
         np.ascontiguousarray(rail_mask[m : m + oh, m : m + ow]),
         np.ascontiguousarray(depth[m : m + oh, m : m + ow]),
     )
+
+
+def _ground_mist(spec: SceneSpec, image: np.ndarray, depth: np.ndarray, rays) -> np.ndarray:
+    """Blend towards the mist colour by the optical depth of a mist thinning out with height.
+
+    Extinction is mist * exp(-z / H) per metre at height z; along a ray from the camera (height
+    h) with unit direction z-component dz over a distance D it integrates to
+    mist * exp(-h / H) * D * (exp(x) - 1) / x with x = -D dz / H, so rays down to the ground
+    meet more mist than rays up into the sky (which see it only near the horizon).
+    """
+    weather = spec.weather
+    norm = np.linalg.norm(rays, axis=2)
+    distance = np.minimum(np.where(np.isinf(depth), 2000.0, depth * norm), 2000.0)
+    dz = rays[..., 2] / norm
+    height = weather.mist_height_m
+    x = np.clip(-distance * dz / height, -60.0, 60.0)
+    small = np.abs(x) < 1e-4
+    factor = np.where(small, 1.0 + 0.5 * x, np.expm1(x) / np.where(small, 1.0, x))
+    optical = weather.mist * math.exp(-spec.camera.height_m / height) * distance * factor
+    transmission = np.exp(-optical).astype(np.float32)[..., None]
+    mist = np.asarray(weather.mist_colour, np.float32)
+    return image * transmission + mist * (1.0 - transmission)
 
 
 def _apply_effects(
@@ -1610,6 +1893,7 @@ def _apply_effects(
         focus = np.array([[camera.principal_point[0], camera.horizon_row()]])
         image = fx.zoom_blur(image, sensor.motion_zoom, tuple(grid.to_grid(focus)[0]))
     image = fx.exposure_gamma(np.clip(image, 0, None), sensor.exposure, sensor.gamma)
+    image = fx.tone_contrast(image, sensor.contrast)
     image = fx.colour_cast(image, sensor.colour_gain, sensor.saturation)
     u, v = grid.frame_coords()
     image = fx.vignette(image, sensor.vignette, u, v, (spec.width, spec.height))
@@ -1630,6 +1914,7 @@ def _apply_effects(
     image = fx.sensor_noise(
         image, rng, sensor.noise_sigma * noise_scale, sensor.shot_noise * noise_scale**2
     )
+    image = fx.unsharp_mask(image, sensor.sharpen, scale)  # in-camera, at 1 frame px
     if sensor.jpeg_quality:
         # Align the 8x8 (16x16 for chroma) JPEG blocks to the frame grid when sampling 1:1, so a
         # window shows the same block artefacts as the full frame.

@@ -30,6 +30,15 @@ SURFACES = ("grass", "dry_grass", "soil", "sand", "snow", "asphalt", "brick", "c
 TIMES_OF_DAY = ("day", "overcast", "dusk", "night")
 SLEEPERS = ("concrete", "wood", "none")
 TRACK_ROLES = ("main", "parallel", "diverging")
+# Tram track flush with a road or lawn: "" is ballasted track; the others name the track-bed
+# material between and beside the rails.
+EMBEDDED_SURFACES = ("", "asphalt", "cobbles", "paving", "grass", "concrete")
+WORLD_STYLES = ("train", "heldout")
+# What the "heldout" world style draws and the "train" style never does (docs/DESIGN.md): one
+# ballast palette, one embedded-track surface and one weather.
+HELDOUT_BALLAST = "limestone"
+HELDOUT_EMBEDDED = "concrete"
+HELDOUT_WEATHER = "drizzle_mist"
 BEHIND_CAMERA_M = (
     8.0  # the main track starts this far behind the camera so the near field is covered
 )
@@ -76,6 +85,36 @@ class TrackSpec:
 
 
 @dataclass(frozen=True, slots=True)
+class RoadMarkings:
+    """Paint on an asphalt road, in main-track coordinates (metres).
+
+    Attributes:
+        lane_offsets_m: lateral positions of lane lines (signed, positive right of the main track).
+        lane_width_m: line width.
+        dash_m, gap_m: dash and gap lengths along the track (dash_m = 0: solid lines).
+        zebra_s_m: arc lengths where a zebra crossing starts (it spans `zebra_length_m` along s).
+        zebra_length_m: crossing length along the track (the stripe length).
+        zebra_half_m: lateral half-extent of the crossing about the main track.
+        zebra_stripe_m: stripe width (gaps are as wide), across the track.
+        colour: paint colour (white or yellow), linear-ish RGB.
+    """
+
+    lane_offsets_m: tuple[float, ...] = ()
+    lane_width_m: float = 0.12
+    dash_m: float = 0.0
+    gap_m: float = 0.0
+    zebra_s_m: tuple[float, ...] = ()
+    zebra_length_m: float = 4.0
+    zebra_half_m: float = 8.0
+    zebra_stripe_m: float = 0.5
+    colour: Colour = (0.88, 0.88, 0.85)
+
+    @property
+    def any(self) -> bool:
+        return bool(self.lane_offsets_m or self.zebra_s_m)
+
+
+@dataclass(frozen=True, slots=True)
 class GroundSpec:
     """Ground materials: surroundings, ballast bed and (for tram track) the embedding surface.
 
@@ -86,10 +125,20 @@ class GroundSpec:
         ballast_stone_m: apparent stone size (scales the gravel texture), metres.
         ballast_shoulder_m: lateral half-width of the ballast bed beyond the outer tracks.
         dirt_between: 0..1 brown/dark soiling between and around the rails.
-        embedded: "" (ballasted track) or "asphalt" / "cobbles" (tram track flush with the road).
-        snow_cover: 0..1 snow lying on ballast and sleepers.
+        embedded: "" (ballasted track) or one of EMBEDDED_SURFACES: the track-bed material of a
+            tram track flush with the road ("concrete" = cast slabs, "paving" = block paving,
+            "grass" = lawn track).
+        snow_cover: 0..1 snow lying on ballast, sleepers and (in patches) the surroundings; on a
+            non-snow surface it is patchy old snow.
         wetness: 0..1 darker, glossier ground after rain.
         texture_angle_deg: rotation of world-space textures (breaks alignment with the track).
+        ballast_kind: name of the ballast palette (BALLAST_NAMES or HELDOUT_BALLAST).
+        embed_half_m: embedded track only: half-width of the track-bed strip about each track's
+            centre line, metres (the surroundings surface lies beyond it).
+        embed_dark, embed_light: colour ramp of the embedded track-bed material.
+        leaves: 0..1 fallen-leaf litter on the ground, ballast and sleepers (never on rail heads).
+        overgrowth: 0..1 weeds and grass growing through the ballast, densest between the rails.
+        markings: road paint (lane lines, zebra crossings) on asphalt.
     """
 
     surface: str = "grass"
@@ -104,12 +153,22 @@ class GroundSpec:
     snow_cover: float = 0.0
     wetness: float = 0.0
     texture_angle_deg: float = 0.0
+    ballast_kind: str = "granite"
+    embed_half_m: float = 1.3
+    embed_dark: Colour = (0.12, 0.12, 0.13)
+    embed_light: Colour = (0.40, 0.39, 0.38)
+    leaves: float = 0.0
+    overgrowth: float = 0.0
+    markings: RoadMarkings = field(default_factory=RoadMarkings)
 
     def __post_init__(self) -> None:
         if self.surface not in SURFACES:
             raise ValueError(f"surface must be one of {SURFACES}, got {self.surface!r}")
-        if self.embedded not in ("", "asphalt", "cobbles"):
-            raise ValueError(f"embedded must be '', 'asphalt' or 'cobbles', got {self.embedded!r}")
+        if self.embedded not in EMBEDDED_SURFACES:
+            raise ValueError(f"embedded must be one of {EMBEDDED_SURFACES}, got {self.embedded!r}")
+        for name in ("snow_cover", "wetness", "leaves", "overgrowth"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -175,6 +234,12 @@ class WeatherSpec:
         rain: 0..1 rain streak density.
         rain_angle_deg: streak slant from vertical.
         rain_seed: seed of the streak pattern (frame coordinates).
+        condition: "" (whatever the numbers say) or HELDOUT_WEATHER ("drizzle_mist": fine
+            drizzle, wet ground and a ground mist; the "train" world style never draws it).
+        mist: extinction per metre of a ground mist at ground level (0 = none); it thins out
+            with height as exp(-z / mist_height_m), so the far track fades while the sky stays.
+        mist_height_m: scale height of the mist, metres.
+        mist_colour: colour the mist fades to.
     """
 
     fog_density: float = 2e-4
@@ -182,6 +247,16 @@ class WeatherSpec:
     rain: float = 0.0
     rain_angle_deg: float = 8.0
     rain_seed: int = 0
+    condition: str = ""
+    mist: float = 0.0
+    mist_height_m: float = 3.0
+    mist_colour: Colour = (0.78, 0.80, 0.82)
+
+    def __post_init__(self) -> None:
+        if self.condition not in ("", HELDOUT_WEATHER):
+            raise ValueError(f"condition must be '' or {HELDOUT_WEATHER!r}, got {self.condition!r}")
+        if self.mist < 0 or self.mist_height_m <= 0:
+            raise ValueError("mist must be >= 0 and mist_height_m > 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,6 +266,9 @@ class SensorSpec:
     Attributes:
         exposure: linear gain before the tone curve.
         gamma: tone-curve exponent applied to [0, 1] intensities.
+        contrast: slope of the picture style's tone curve about mid-grey (1 = unchanged, > 1
+            punchy, < 1 flat); see `core.world.effects.tone_contrast`.
+        sharpen: in-camera unsharp-mask amount (0 = none) at a radius of 1 frame px.
         colour_gain: per-channel white-balance gains (a colour cast).
         saturation: 1 = unchanged.
         vignette: 0..1 corner darkening.
@@ -214,10 +292,16 @@ class SensorSpec:
     noise_sigma: float = 1.5
     shot_noise: float = 0.5
     jpeg_quality: int = 0
+    contrast: float = 1.0
+    sharpen: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.jpeg_quality <= 100:
             raise ValueError(f"jpeg_quality must be 0 (off) or 1..100, got {self.jpeg_quality}")
+        if self.contrast <= 0 or self.sharpen < 0:
+            raise ValueError(
+                f"need contrast > 0 and sharpen >= 0, got {self.contrast}, {self.sharpen}"
+            )
 
 
 # ---- objects, placed in main-track coordinates -------------------------------------------------
@@ -370,6 +454,8 @@ class SceneSpec:
         objects: vertical things (masts, platforms, bridges, trees, ...).
         catenary: overhead wires.
         texture_seed: selects noise tiles and offsets for the textures.
+        style: the world style it was drawn in, one of WORLD_STYLES ("heldout" draws the held-out
+            ballast palette, embedded surface and weather; see `sample_scene`).
     """
 
     seed: int
@@ -385,8 +471,11 @@ class SceneSpec:
     objects: tuple[SceneObject, ...] = ()
     catenary: Catenary = field(default_factory=Catenary)
     texture_seed: int = 0
+    style: str = "train"
 
     def __post_init__(self) -> None:
+        if self.style not in WORLD_STYLES:
+            raise ValueError(f"style must be one of {WORLD_STYLES}, got {self.style!r}")
         if (self.camera.width, self.camera.height) != (self.width, self.height):
             raise ValueError("camera size must equal the scene size")
         for i, track in enumerate(self.tracks):
@@ -542,14 +631,24 @@ def _sample_camera(rng: np.random.Generator, width: int, height: int, embedded: 
         cy=round(cy, 3),
         k1=round(k1, 4),
         k2=0.0,
-        height_m=round(float(rng.uniform(2.2, 3.5)), 3),
+        # Tram and low-floor cabs to a roof mount: how much of a crop is track depends on it
+        # (the track's width per image row below the horizon is gauge / height).
+        height_m=round(float(rng.uniform(*((1.7, 3.0) if embedded else (1.7, 4.0)))), 3),
         pitch_deg=round(pitch, 4),
         yaw_deg=round(float(rng.normal(0.0, 0.5)), 4),
         roll_deg=round(float(rng.normal(0.0, 0.4)), 4),
     )
 
 
-def _sample_main_segments(rng: np.random.Generator, total_m: float) -> tuple[Segment, ...]:
+def _sample_main_segments(
+    rng: np.random.Generator, total_m: float, min_radius_m: float = 120.0
+) -> tuple[Segment, ...]:
+    """Centre line of the main track: straight, one curve, an S-curve or starting in a curve.
+
+    Curve radii are log-uniform from `min_radius_m` (main lines go down to ~150 m, sidings and
+    stations less, tram streets to ~25 m) to 3 km; a tight curve carries the track out of the
+    side of a crop, as it does in real footage.
+    """
     segments: list[Segment] = []
     used = 0.0
     heading = 0.0  # radians turned so far; kept within +-55 deg so the track stays ahead
@@ -560,7 +659,9 @@ def _sample_main_segments(rng: np.random.Generator, total_m: float) -> tuple[Seg
     def add_curve(radius: float, max_turn: float) -> None:
         nonlocal used, heading
         k = 1.0 / radius
-        ease = float(rng.uniform(30.0, 120.0))
+        # Transitions shorten with the radius (a 30 m easing into a 25 m tram curve would turn
+        # the track round on its own).
+        ease = min(float(rng.uniform(30.0, 120.0)), 0.35 * abs(radius))
         turn_left = max_turn - abs(heading) if np.sign(radius) == np.sign(heading) else max_turn
         arc = float(np.clip(rng.uniform(0.15, 0.8) * abs(radius), 20.0, None))
         arc = min(arc, max(turn_left * abs(radius) - ease * 1.0, 10.0))
@@ -575,10 +676,11 @@ def _sample_main_segments(rng: np.random.Generator, total_m: float) -> tuple[Seg
         heading += k * (arc + ease)
 
     if style == "start_in_curve":
-        radius = float(rng.uniform(250.0, 1500.0)) * rng.choice([-1, 1])
+        radius = float(np.exp(rng.uniform(np.log(min_radius_m), np.log(1500.0))))
+        radius *= rng.choice([-1, 1])
         arc = float(rng.uniform(40.0, 300.0))
         arc = min(arc, 0.6 * abs(radius))
-        ease = float(rng.uniform(30.0, 100.0))
+        ease = min(float(rng.uniform(30.0, 100.0)), 0.35 * abs(radius))
         segments += [Segment.arc(arc, radius), Segment.transition(ease, 1.0 / radius, 0.0)]
         used += arc + ease
         heading += (arc + ease / 2) / radius
@@ -586,12 +688,14 @@ def _sample_main_segments(rng: np.random.Generator, total_m: float) -> tuple[Seg
         lead = float(rng.choice([rng.uniform(0.0, 60.0), rng.uniform(60.0, 500.0)]))
         segments.append(Segment.straight(BEHIND_CAMERA_M + lead))
         used += BEHIND_CAMERA_M + lead
-        radius = float(np.exp(rng.uniform(np.log(250.0), np.log(3000.0)))) * rng.choice([-1, 1])
+        radius = float(np.exp(rng.uniform(np.log(min_radius_m), np.log(3000.0))))
+        radius *= rng.choice([-1, 1])
         add_curve(radius, math.radians(55.0))
         if style == "s_curve":
             segments.append(Segment.straight(float(rng.uniform(10.0, 200.0))))
             used += segments[-1].length_m
-            radius2 = -np.sign(radius) * float(np.exp(rng.uniform(np.log(300.0), np.log(2500.0))))
+            low = np.log(1.2 * min_radius_m)
+            radius2 = -np.sign(radius) * float(np.exp(rng.uniform(low, np.log(2500.0))))
             add_curve(radius2, math.radians(55.0))
     if used < total_m:
         segments.append(Segment.straight(total_m - used))
@@ -601,31 +705,37 @@ def _sample_main_segments(rng: np.random.Generator, total_m: float) -> tuple[Seg
 def _sample_tracks(
     rng: np.random.Generator, fx: float, embedded: bool
 ) -> tuple[tuple[TrackSpec, ...], list[float]]:
-    """Tracks plus the lateral centre offsets (from the main track) of the parallel ones."""
+    """Tracks plus the lateral centre offsets (from the main track) of the parallel ones.
+
+    `rng` makes the draws it made before tighter curves, closer tracks and more switches came
+    in (the same count, so what is drawn after the tracks keeps its values); the extra switches
+    draw from a child generator spawned from it.
+    """
+    more = rng.spawn(1)[0]
     total = float(np.clip(1.3 * fx, 700.0, 3600.0))
-    main_segments = _sample_main_segments(rng, total)
+    main_segments = _sample_main_segments(rng, total, 25.0 if embedded else 120.0)
     sleeper = "none" if embedded else str(rng.choice(["concrete", "wood"], p=[0.65, 0.35]))
     base_shine = float(rng.uniform(0.55, 1.0))
     if base_shine < 0.62:  # ~15 %: a little-used siding with dull, rusty rails (same draw)
         base_shine = 0.05 + 3.0 * (base_shine - 0.55)
 
-    def appearance(is_main: bool) -> dict:
-        shine = base_shine if is_main else float(rng.uniform(0.05, 1.0))
+    def appearance(is_main: bool, gen: np.random.Generator = rng) -> dict:
+        shine = base_shine if is_main else float(gen.uniform(0.05, 1.0))
         kind = (
             sleeper
-            if (is_main or embedded or rng.random() < 0.7)
-            else str(rng.choice(["concrete", "wood"]))
+            if (is_main or embedded or gen.random() < 0.7)
+            else str(gen.choice(["concrete", "wood"]))
         )
         width = (
-            float(rng.uniform(0.24, 0.30)) if kind == "concrete" else float(rng.uniform(0.22, 0.27))
+            float(gen.uniform(0.24, 0.30)) if kind == "concrete" else float(gen.uniform(0.22, 0.27))
         )
         return {
             "sleeper": kind,
-            "sleeper_spacing_m": float(rng.uniform(0.58, 0.68)),
+            "sleeper_spacing_m": float(gen.uniform(0.58, 0.68)),
             "sleeper_width_m": width,
-            "sleeper_phase_m": float(rng.uniform(0.0, 0.7)),
+            "sleeper_phase_m": float(gen.uniform(0.0, 0.7)),
             "rail_shine": shine,
-            "ballast_cover": float(rng.beta(2.0, 3.0)),
+            "ballast_cover": float(gen.beta(2.0, 3.0)),
         }
 
     tracks = [
@@ -639,39 +749,54 @@ def _sample_tracks(
     num_tracks = int(rng.choice([1, 2, 3, 4], p=[0.35, 0.35, 0.18, 0.12]))
     if embedded:
         num_tracks = int(rng.choice([1, 2], p=[0.4, 0.6]))
-    # Lay the extra tracks left and right of the main one.
+    # Lay the extra tracks left and right of the main one. Centre spacings: 3.4 m (old lines,
+    # British six-foot) to 4.8 m (modern main lines); tram tracks 2.6 to 3.5 m. Close neighbours
+    # reach into the upper part of a crop.
+    spacing = (2.6, 3.5) if embedded else (3.4, 4.8)
     left_count = int(rng.integers(0, num_tracks))
     offsets: list[float] = []
     position = 0.0
     for _ in range(left_count):
-        position -= float(rng.uniform(3.9, 4.6)) if not embedded else float(rng.uniform(2.9, 3.4))
+        position -= float(rng.uniform(*spacing))
         offsets.append(position)
     position = 0.0
     for _ in range(num_tracks - 1 - left_count):
-        position += float(rng.uniform(3.9, 4.6)) if not embedded else float(rng.uniform(2.9, 3.4))
+        position += float(rng.uniform(*spacing))
         offsets.append(position)
     for offset in offsets:
         tracks.append(TrackSpec(role="parallel", parent=0, offset_m=offset, **appearance(False)))
 
     # A switch: a track leaving the main one, either diverging away or crossing to a neighbour.
+    # The older draws (ballasted track, 35 %) come from `rng`; the extra ones (another 30 % of
+    # ballasted scenes, 40 % of tram scenes, where junctions are tight) from `more`.
+    switch: np.random.Generator | None = None
     if not embedded and rng.random() < 0.35:
-        start_s = BEHIND_CAMERA_M + float(rng.uniform(10.0, min(250.0, 0.12 * fx)))
-        radius = float(rng.uniform(190.0, 600.0))
+        switch = rng
+    elif more.random() < (0.4 if embedded else 0.3):
+        switch = more
+    if switch is not None:
+        gen = switch
+        start_s = BEHIND_CAMERA_M + float(gen.uniform(10.0, min(250.0, 0.12 * fx)))
+        if gen is more:  # the extra switches lie near, where crops see them
+            start_s = BEHIND_CAMERA_M + float(gen.uniform(3.0, min(80.0, 0.06 * fx)))
+        radius = float(gen.uniform(190.0, 600.0)) if not embedded else float(gen.uniform(25, 80))
         neighbours = [o for o in offsets if abs(o) < 5.0]
-        if neighbours and rng.random() < 0.5:
-            target = float(rng.choice(neighbours))
+        if neighbours and gen.random() < 0.5:
+            target = float(gen.choice(neighbours))
             sign = np.sign(target)
             alpha = math.acos(1.0 - abs(target) / (2.0 * radius))
             arc = radius * alpha
             segments = (
                 Segment.arc(arc, sign * radius),
                 Segment.arc(arc, -sign * radius),
-                Segment.straight(float(rng.uniform(10.0, 40.0))),
+                Segment.straight(float(gen.uniform(10.0, 40.0))),
             )
         else:
             free_sides = [s for s in (-1.0, 1.0) if not any(np.sign(o) == s for o in offsets)]
-            sign = float(rng.choice(free_sides)) if free_sides else float(rng.choice([-1.0, 1.0]))
-            arc = radius * math.atan(1.0 / float(rng.uniform(7.0, 12.0)))
+            sign = float(gen.choice(free_sides)) if free_sides else float(gen.choice([-1.0, 1.0]))
+            arc = radius * math.atan(1.0 / float(gen.uniform(7.0, 12.0)))
+            if embedded:  # a tram junction turns off into a side street
+                arc = radius * math.radians(float(gen.uniform(25.0, 55.0)))
             segments = (Segment.arc(arc, sign * radius), Segment.straight(total * 0.6))
         tracks.append(
             TrackSpec(
@@ -679,7 +804,7 @@ def _sample_tracks(
                 segments=segments,
                 parent=0,
                 start_s_m=start_s,
-                **appearance(False),
+                **appearance(False, gen),
             )
         )
     return tuple(tracks), offsets
@@ -702,9 +827,29 @@ BALLAST_PALETTES: tuple[tuple[Colour, Colour], ...] = (
     ((0.32, 0.30, 0.27), (0.78, 0.75, 0.70)),  # dusty light
     ((0.22, 0.18, 0.16), (0.58, 0.50, 0.47)),  # reddish porphyry
 )
+BALLAST_NAMES = ("granite", "basalt", "brown", "dusty", "porphyry")
+# Held out of the training world: pale cream limestone, far lighter and warmer than any of the
+# above (as on lines ballasted with local limestone).
+HELDOUT_BALLAST_PALETTE: tuple[Colour, Colour] = ((0.42, 0.39, 0.32), (0.94, 0.90, 0.80))
+# Track-bed ramps of the embedded surfaces (dark, light).
+EMBEDDED_COLOURS: dict[str, tuple[Colour, Colour]] = {
+    "asphalt": ((0.10, 0.10, 0.11), (0.36, 0.35, 0.34)),
+    "cobbles": ((0.15, 0.15, 0.15), (0.55, 0.52, 0.48)),
+    "paving": ((0.24, 0.22, 0.20), (0.62, 0.58, 0.54)),
+    "grass": ((0.05, 0.11, 0.03), (0.33, 0.47, 0.17)),
+    "concrete": ((0.30, 0.30, 0.29), (0.70, 0.69, 0.66)),
+}
+# The embedded surfaces the training world draws, and how often (HELDOUT_EMBEDDED is not here).
+TRAIN_EMBEDDED: dict[str, float] = {"asphalt": 0.32, "cobbles": 0.22, "paving": 0.24, "grass": 0.22}
 
 
-def _sample_ground(rng: np.random.Generator, embedded: str) -> GroundSpec:
+def _sample_ground(
+    rng: np.random.Generator,
+    embedded: str,
+    extra: np.random.Generator | None = None,
+    style: str = "train",
+) -> GroundSpec:
+    """Ground of one scene; `rng` draws what older versions drew (same values), `extra` the rest."""
     if embedded:
         surface = str(rng.choice(["asphalt", "cobbles", "brick"], p=[0.5, 0.3, 0.2]))
     else:
@@ -715,9 +860,14 @@ def _sample_ground(rng: np.random.Generator, embedded: str) -> GroundSpec:
             )
         )
     dark, light = SURFACE_COLOURS[surface]
-    b_dark, b_light = BALLAST_PALETTES[int(rng.integers(len(BALLAST_PALETTES)))]
+    palette = int(rng.integers(len(BALLAST_PALETTES)))
+    b_dark, b_light = BALLAST_PALETTES[palette]
+    kind = BALLAST_NAMES[palette]
+    if style == "heldout":
+        b_dark, b_light = HELDOUT_BALLAST_PALETTE
+        kind = HELDOUT_BALLAST
     snow = float(rng.uniform(0.2, 0.9)) if surface == "snow" else 0.0
-    return GroundSpec(
+    ground = GroundSpec(
         surface=surface,
         surface_dark=_colour(rng, dark, 0.03),
         surface_light=_colour(rng, light, 0.05),
@@ -730,6 +880,73 @@ def _sample_ground(rng: np.random.Generator, embedded: str) -> GroundSpec:
         snow_cover=snow,
         wetness=float(rng.uniform(0.3, 1.0)) if rng.random() < 0.15 else 0.0,
         texture_angle_deg=float(rng.uniform(0.0, 360.0)),
+        ballast_kind=kind,
+    )
+    if extra is None:
+        return ground
+    changes: dict[str, object] = {}
+    if embedded:
+        e_dark, e_light = EMBEDDED_COLOURS[embedded]
+        if embedded == "paving" and extra.random() < 0.3:  # red concrete blocks
+            e_dark, e_light = (0.28, 0.14, 0.11), (0.62, 0.36, 0.28)
+        changes |= {
+            "embed_dark": _colour(extra, e_dark, 0.02),
+            "embed_light": _colour(extra, e_light, 0.04),
+            "embed_half_m": float(extra.uniform(1.05, 1.75)),
+        }
+        if embedded == "grass" and extra.random() < 0.5:  # lawn track through a park
+            changes |= {
+                "surface": "grass",
+                "surface_dark": _colour(extra, SURFACE_COLOURS["grass"][0], 0.03),
+                "surface_light": _colour(extra, SURFACE_COLOURS["grass"][1], 0.05),
+            }
+    # Old snow lying in patches on a line whose surroundings are not snowfields (late winter).
+    if surface != "snow" and extra.random() < 0.07:
+        changes["snow_cover"] = float(extra.uniform(0.15, 0.6))
+    # Autumn leaf litter and weeds through the ballast of little-maintained lines.
+    if surface != "snow" and extra.random() < 0.12:
+        changes["leaves"] = float(extra.uniform(0.15, 0.8))
+    if not embedded and extra.random() < 0.15:
+        changes["overgrowth"] = float(extra.uniform(0.2, 0.9))
+    return dataclasses.replace(ground, **changes) if changes else ground
+
+
+def _sample_markings(
+    rng: np.random.Generator, ground: GroundSpec, offsets: list[float]
+) -> RoadMarkings:
+    """Lane lines (and, on a tram street, zebra crossings) where there is asphalt road."""
+    street = bool(ground.embedded) and "asphalt" in (ground.embedded, ground.surface)
+    roadside = not ground.embedded and ground.surface == "asphalt"
+    if not (street or roadside) or rng.random() > (0.65 if street else 0.4):
+        return RoadMarkings()
+    reach = ground.embed_half_m if ground.embedded else ground.ballast_shoulder_m + 1.0
+    left_edge = min([0.0, *offsets]) - reach
+    right_edge = max([0.0, *offsets]) + reach
+    lanes: list[float] = []
+    for side, edge in ((1.0, right_edge), (-1.0, left_edge)):
+        if rng.random() < 0.75:
+            first = edge + side * float(rng.uniform(0.1, 1.5))
+            lanes.append(first)
+            if rng.random() < 0.5:  # the next lane's line
+                lanes.append(first + side * float(rng.uniform(2.8, 3.6)))
+    solid = rng.random() < 0.45
+    zebras: list[float] = []
+    if street and rng.random() < 0.5:
+        s = BEHIND_CAMERA_M + float(rng.uniform(6.0, 60.0))
+        for _ in range(int(rng.integers(1, 3))):
+            zebras.append(s)
+            s += float(rng.uniform(40.0, 150.0))
+    yellow = rng.random() < 0.2
+    return RoadMarkings(
+        lane_offsets_m=tuple(lanes),
+        lane_width_m=float(rng.uniform(0.1, 0.16)),
+        dash_m=0.0 if solid else float(rng.uniform(2.0, 4.0)),
+        gap_m=0.0 if solid else float(rng.uniform(2.5, 9.0)),
+        zebra_s_m=tuple(zebras),
+        zebra_length_m=float(rng.uniform(3.0, 5.0)),
+        zebra_half_m=max(-left_edge, right_edge) + float(rng.uniform(2.0, 7.0)),
+        zebra_stripe_m=float(rng.uniform(0.4, 0.6)),
+        colour=_colour(rng, (0.85, 0.72, 0.18) if yellow else (0.88, 0.88, 0.85), 0.02),
     )
 
 
@@ -824,35 +1041,109 @@ def _sample_sky_light_weather(
 
 
 def _defocus_tail(t: float) -> float:
-    """Map a uniform draw t in [0, 1] to a defocus sigma of 0.5..2.5 px with a soft tail.
+    """Map a uniform draw t in [0, 1] to a defocus sigma of 0.5..8 px (1920 px frame), long-tailed.
 
-    Most dashcam frames are slightly soft; a few (dirty windscreen, focus hunting) are blurry.
+    Most dashcam frames are slightly soft (t < 0.8: 0.5..1.9 px, the old range); a few (dirty or
+    wet windscreen, focus hunting, a soft lens) are very blurry: 10 % above 2.6 px, 3 % above
+    4.5 px. Real footage goes that soft: its crops span 2.3 decades of Laplacian variance
+    (`core.world.stats`), the old world's 1.7.
     """
-    return 0.5 + 1.1 * t + 0.9 * t**3
+    return 0.5 + 1.1 * t + 0.9 * t**3 + 5.5 * t**24
+
+
+# White-balance casts of real cameras: (angle range in degrees, strength range, probability).
+# The angle is the cast's direction in the plane of log(B/R) (0 deg: cold blue) and green vs
+# magenta (90 deg: green); the strength is the log-gain length. Real footage shows cold blue
+# (shade and snow under a clear sky, LED and mercury light), cyan and green (fluorescent light,
+# cheap video sensors, auto white balance fooled by vegetation) and warm amber (sodium lamps,
+# low sun, tungsten). The world's materials lean warm, so the cold casts reach furthest.
+WHITE_BALANCE_CASTS: dict[str, tuple[tuple[float, float], tuple[float, float], float]] = {
+    "blue": ((-15.0, 15.0), (0.15, 0.8), 0.3),
+    "cyan": ((30.0, 60.0), (0.1, 0.5), 0.2),
+    "green": ((75.0, 105.0), (0.1, 0.5), 0.15),
+    "amber": ((165.0, 195.0), (0.1, 0.75), 0.35),
+}
+CAST_PROBABILITY = 0.45  # frames with a clear cast; the others keep the small, old jitter
+
+
+def _cast_gains(rng: np.random.Generator) -> np.ndarray:
+    """Per-channel gains (3,) of one clear white-balance cast (WHITE_BALANCE_CASTS), luma ~1."""
+    names = list(WHITE_BALANCE_CASTS)
+    p = [WHITE_BALANCE_CASTS[n][2] for n in names]
+    (a0, a1), (s0, s1), _ = WHITE_BALANCE_CASTS[names[int(rng.choice(len(names), p=p))]]
+    angle = math.radians(float(rng.uniform(a0, a1)))
+    strength = float(rng.uniform(s0, s1))
+    temperature, tint = strength * math.cos(angle), strength * math.sin(angle)
+    gains = np.exp(
+        [-temperature / 2 - tint / 3, 2 * tint / 3, temperature / 2 - tint / 3]
+    )  # R, G, B
+    # Exposure decides brightness; a cast only moves colour.
+    return gains / float(gains @ np.array([0.299, 0.587, 0.114]))
 
 
 def _sample_sensor(rng: np.random.Generator, width: int) -> SensorSpec:
+    """Camera response and degradations of one frame, drawn the way real cameras differ.
+
+    `rng` makes exactly the draws it made before the wider distributions came in (the same
+    count, so everything drawn after the sensor keeps its values); the newer choices come from
+    a child generator spawned from it, which does not advance it.
+    """
     scale = width / 1920.0
+    more = rng.spawn(1)[0]
     jitter = rng.normal(0.0, 0.05, 3)
-    # White-balance errors of real cameras lie mostly on the blue-amber (colour temperature)
-    # axis; the green-magenta component is kept small (it turned grey ballast pink or violet).
-    temperature = 0.5 * (jitter[0] - jitter[2])
+    # The everyday white-balance error lies on the blue-amber (colour temperature) axis; its
+    # green-magenta part is kept small (it turned grey ballast pink or violet).
+    temperature = 0.9 * (jitter[0] - jitter[2])
     tint = jitter[1] - 0.5 * (jitter[0] + jitter[2])
     level = float(jitter.mean())
-    gains = np.clip(1.0 + level + np.array([temperature, 0.3 * tint, -temperature]), 0.85, 1.15)
+    gains = 1.0 + level + np.array([temperature, 0.3 * tint, -temperature])
+    if more.random() < CAST_PROBABILITY:
+        gains = gains * _cast_gains(more)
+    gains = np.clip(gains, 0.6, 1.6)
+    # Auto exposure misjudges backlight, snow, tunnels and dark ballast by up to a stop or so.
+    exposure = float(np.exp(rng.normal(0.0, 0.3)))
+    gamma = float(rng.uniform(0.8, 1.2))
+    saturation = float(rng.uniform(0.5, 1.3))
+    vignette = float(rng.uniform(0.0, 0.45))
+    defocus = _defocus_tail(float(rng.uniform(0.0, 1.0))) * scale
+    zoom = float(rng.uniform(0.0, 0.012)) if rng.random() < 0.3 else 0.0
+    if more.random() < 0.15:
+        # Long exposure at speed (dusk, tunnels, cheap cameras): the near track streaks.
+        zoom = float(more.uniform(0.012, 0.05))
+    motion = float(rng.uniform(0.0, 5.0)) * scale if rng.random() < 0.12 else 0.0
+    if more.random() < 0.15:
+        motion = float(more.uniform(2.0, 14.0)) * scale  # camera shake on rough track
+    motion_angle = float(rng.uniform(0.0, 180.0))
+    noise_sigma = float(rng.uniform(0.5, 4.0))
+    shot_noise = float(rng.uniform(0.0, 1.5))
+    jpeg_quality = int(rng.integers(55, 96)) if rng.random() < 0.7 else 0
+    # Picture styles, log-uniform from flat video profiles (0.75) to punchy stills (3.2): the
+    # curve pivots near the track's own level and keeps the shadows, so only a steep one adds
+    # the contrast real track shows in sun, snow and on concrete sleepers.
+    contrast = float(np.exp(more.uniform(math.log(0.75), math.log(3.2))))
+    sharpen = float(more.uniform(0.3, 1.5)) if more.random() < 0.5 else 0.0
+    if more.random() < 0.35:
+        # A video still: the codec and denoiser remove the noise and fine texture, and the
+        # camera records fewer pixels than the frame has (softer, blockier, quieter).
+        jpeg_quality = int(more.integers(20, 60))
+        noise_sigma *= 0.35
+        shot_noise *= 0.35
+        defocus = max(defocus, float(more.uniform(1.0, 3.5)) * scale)
     return SensorSpec(
-        exposure=float(np.exp(rng.normal(0.0, 0.15))),
-        gamma=float(rng.uniform(0.85, 1.15)),
+        exposure=exposure,
+        gamma=gamma,
         colour_gain=tuple(float(g) for g in gains),
-        saturation=float(rng.uniform(0.7, 1.15)),
-        vignette=float(rng.uniform(0.0, 0.45)),
-        defocus_px=_defocus_tail(float(rng.uniform(0.0, 1.0))) * scale,
-        motion_zoom=float(rng.uniform(0.0, 0.012)) if rng.random() < 0.3 else 0.0,
-        motion_px=float(rng.uniform(0.0, 5.0)) * scale if rng.random() < 0.12 else 0.0,
-        motion_angle_deg=float(rng.uniform(0.0, 180.0)),
-        noise_sigma=float(rng.uniform(0.5, 4.0)),
-        shot_noise=float(rng.uniform(0.0, 1.5)),
-        jpeg_quality=int(rng.integers(55, 96)) if rng.random() < 0.7 else 0,
+        saturation=saturation,
+        vignette=vignette,
+        defocus_px=defocus,
+        motion_zoom=zoom,
+        motion_px=motion,
+        motion_angle_deg=motion_angle,
+        noise_sigma=noise_sigma,
+        shot_noise=shot_noise,
+        jpeg_quality=jpeg_quality,
+        contrast=contrast,
+        sharpen=sharpen,
     )
 
 
@@ -1025,30 +1316,89 @@ def _sample_objects(
     return tuple(objects), catenary
 
 
+def _drizzle_mist(
+    rng: np.random.Generator,
+    sky: SkySpec,
+    lighting: LightingSpec,
+    weather: WeatherSpec,
+    ground: GroundSpec,
+) -> tuple[SkySpec, LightingSpec, WeatherSpec, GroundSpec]:
+    """The held-out weather: fine drizzle, a ground mist, soaked ground and hardly any sun."""
+    if lighting.time_of_day == "night":
+        colour = (0.06, 0.06, 0.07)
+    elif lighting.time_of_day == "dusk":
+        colour = _colour(rng, (0.50, 0.46, 0.46), 0.03)
+    else:
+        colour = _colour(rng, (0.77, 0.79, 0.81), 0.03)
+    weather = dataclasses.replace(
+        weather,
+        condition=HELDOUT_WEATHER,
+        mist=float(np.exp(rng.uniform(np.log(0.008), np.log(0.04)))),
+        mist_height_m=float(rng.uniform(2.0, 6.0)),
+        mist_colour=colour,
+        rain=float(rng.uniform(0.08, 0.25)),
+        rain_angle_deg=float(rng.normal(0.0, 4.0)),
+        rain_seed=int(rng.integers(0, 2**31)),
+    )
+    sky = dataclasses.replace(sky, cloud_cover=max(sky.cloud_cover, 0.85))
+    lighting = dataclasses.replace(lighting, sun=0.3 * lighting.sun)
+    ground = dataclasses.replace(ground, wetness=float(rng.uniform(0.6, 1.0)))
+    return sky, lighting, weather, ground
+
+
 def sample_scene(
-    seed: int, *, width: int = 1920, height: int = 1080, with_track: bool = True
+    seed: int,
+    *,
+    width: int = 1920,
+    height: int = 1080,
+    with_track: bool = True,
+    style: str = "train",
 ) -> SceneSpec:
     """Draw one scene; the same arguments always give an equal spec.
+
+    World styles: "train" (the default, the world the detectors learn from) never draws the
+    held-out options; "heldout" draws all of them wherever they apply: every ballast bed has the
+    HELDOUT_BALLAST palette, every scene the HELDOUT_WEATHER, and 30 % of the scenes are tram
+    track embedded in HELDOUT_EMBEDDED (concrete slabs). A held-out scene keeps the camera and
+    most of the layout of the training scene with the same seed.
 
     Args:
         seed: any non-negative integer.
         width: frame width in px (focal lengths scale with width / 1920).
         height: frame height in px.
         with_track: False gives a scene with no track at all (all-zero rail mask), for negatives.
+        style: one of WORLD_STYLES.
 
     Returns:
-        The frozen SceneSpec.
+        The frozen SceneSpec (its `style` records the style).
     """
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed}")
     if width < 16 or height < 16:
         raise ValueError(f"frame must be at least 16x16 px, got {width}x{height}")
+    if style not in WORLD_STYLES:
+        raise ValueError(f"style must be one of {WORLD_STYLES}, got {style!r}")
     rng = np.random.default_rng(seed)
+    # World content added later is drawn from its own generator, so the draws of `rng` (and the
+    # scenes they made) keep their values.
+    extra = np.random.default_rng([seed, 0x5CE7E])
     embedded = str(rng.choice(["asphalt", "cobbles"])) if rng.random() < 0.1 else ""
+    if style == "heldout":
+        embedded = HELDOUT_EMBEDDED if extra.random() < 0.3 else ""
+    elif embedded or extra.random() < 0.05:
+        names = list(TRAIN_EMBEDDED)
+        embedded = str(extra.choice(names, p=list(TRAIN_EMBEDDED.values())))
     camera = _sample_camera(rng, width, height, bool(embedded))
     tracks, offsets = _sample_tracks(rng, camera.fx * 1920.0 / width, bool(embedded))
-    ground = _sample_ground(rng, embedded)
+    ground = _sample_ground(rng, embedded, extra, style)
+    ground = dataclasses.replace(ground, markings=_sample_markings(extra, ground, offsets))
     sky, lighting, weather = _sample_sky_light_weather(rng)
+    if style == "heldout":
+        sky, lighting, weather, ground = _drizzle_mist(extra, sky, lighting, weather, ground)
+    elif weather.rain > 0:  # rain falls on wet ground
+        ground = dataclasses.replace(
+            ground, wetness=max(ground.wetness, float(extra.uniform(0.5, 1.0)))
+        )
     sensor = _sample_sensor(rng, width)
     objects, catenary = _sample_objects(
         rng, offsets, ground, camera.fx * 1920.0 / width, len(offsets) + 1
@@ -1072,4 +1422,5 @@ def sample_scene(
         objects=objects,
         catenary=catenary,
         texture_seed=int(rng.integers(0, 2**31)),
+        style=style,
     )

@@ -193,8 +193,11 @@ def texture(name: str) -> MipTexture:
 
     Names: "gravel", "grass", "brick" (scikit-image photographs), "noise0".."noise7" (smooth
     fractal noise, 256 px), "fine0".."fine3" (rougher noise, 512 px), "wood" (grain along x),
-    "cobbles", "asphalt", "stones" (cellular crushed-stone relief, ~39 stones per tile side) and
-    "stones_tone" (a per-stone random value on the same cells, for stone-by-stone colour).
+    "cobbles", "asphalt", "stones" (cellular crushed-stone relief, ~39 stones per tile side),
+    "stones_tone" (a per-stone random value on the same cells, for stone-by-stone colour),
+    "leaves" (coverage of ~1000 scattered leaves, ~1/25 of the tile long), "leaves_tone" (a
+    per-leaf random value, 0 between leaves) and "paving" (block paving in stretcher bond, 8
+    blocks by 16 rows per tile).
     """
     if name in ("gravel", "grass", "brick"):
         return MipTexture.from_image(_skimage_texture(name))
@@ -210,6 +213,12 @@ def texture(name: str) -> MipTexture:
         return _ballast_tiles()[0]
     if name == "stones_tone":
         return _ballast_tiles()[1]
+    if name == "leaves":
+        return _leaf_tiles()[0]
+    if name == "leaves_tone":
+        return _leaf_tiles()[1]
+    if name == "paving":
+        return MipTexture.from_image(_block_paving())
     if name == "asphalt":
         rough = fractal_noise(3001, 512, 0.6)
         grain = fractal_noise(3002, 512, 1.8)
@@ -317,6 +326,62 @@ def _ballast_cells(cells: int = 32, seed: int = 6001) -> tuple[np.ndarray, np.nd
 def _ballast_tiles() -> tuple[MipTexture, MipTexture]:
     shade, tone = _ballast_cells()
     return MipTexture.from_image(shade), MipTexture.from_image(tone)
+
+
+def _leaf_cells(count: int = 1000, seed: int = 7001) -> tuple[np.ndarray, np.ndarray]:
+    """Tileable litter of elliptical leaves drawn one over another (later leaves on top).
+
+    Returns:
+        (coverage, tone): (TEXTURE_SIDE, TEXTURE_SIDE) float32 in [0, 1]; coverage is 1 on a
+        leaf (anti-aliased edges), tone the leaf's own random value (0 between leaves).
+    """
+    import cv2
+
+    side = TEXTURE_SIDE
+    rng = np.random.default_rng(seed)
+    cover = np.zeros((side, side), np.float32)
+    tone = np.zeros((side, side), np.float32)
+    for _ in range(count):
+        x, y = rng.uniform(0, side, 2)
+        length = rng.uniform(0.025, 0.05) * side / 2.0
+        axes = (int(length * 16), int(length * rng.uniform(0.35, 0.6) * 16))
+        angle = float(rng.uniform(0, 180))
+        value = float(rng.uniform(0.02, 1.0))
+        # cv2 blends anti-aliased edges over what is there: later leaves lie on top. Each leaf
+        # is drawn at every wrapped position it reaches, so the tile repeats seamlessly.
+        for ox in (-side, 0, side):
+            for oy in (-side, 0, side):
+                cx, cy = x + ox, y + oy
+                if -length < cx < side + length and -length < cy < side + length:
+                    centre = (int(cx * 16), int(cy * 16))
+                    cv2.ellipse(cover, centre, axes, angle, 0, 360, 1.0, -1, cv2.LINE_AA, 4)
+                    cv2.ellipse(tone, centre, axes, angle, 0, 360, value, -1, cv2.LINE_AA, 4)
+    return np.clip(cover, 0.0, 1.0), tone
+
+
+@functools.lru_cache(maxsize=1)
+def _leaf_tiles() -> tuple[MipTexture, MipTexture]:
+    cover, tone = _leaf_cells()
+    return MipTexture.from_image(cover), MipTexture.from_image(tone)
+
+
+def _block_paving() -> np.ndarray:
+    """Concrete block paving, stretcher bond: rows of 2:1 blocks offset by half a block."""
+    side = TEXTURE_SIDE
+    rng = np.random.default_rng(8001)
+    cols, rows = 8, 16
+    yy, xx = np.mgrid[0:side, 0:side].astype(np.float32)
+    row = np.floor(yy * rows / side)
+    bx = xx * cols / side + 0.5 * (row % 2)
+    fx = bx - np.floor(bx)
+    fy = yy * rows / side - row
+    # Joint distance in block-height units (blocks are twice as long as they are high).
+    edge = np.minimum(np.minimum(fx, 1 - fx) * 2.0, np.minimum(fy, 1 - fy))
+    block_tone = rng.uniform(0.55, 0.95, size=(rows, cols)).astype(np.float32)
+    tone = block_tone[row.astype(int) % rows, np.floor(bx).astype(int) % cols]
+    bevel = np.clip(edge / 0.1, 0.0, 1.0) ** 0.7
+    image = tone * (0.25 + 0.75 * bevel) + 0.12 * fractal_noise(8002, side, 1.1)
+    return _normalise(image)
 
 
 @functools.lru_cache(maxsize=8)

@@ -10,6 +10,7 @@ from core.data.crops import (
     crop_boxes_from_pairs,
     cut_crop,
     main_track_profile,
+    scaled_box,
 )
 
 
@@ -141,3 +142,18 @@ def test_cut_crop_sizes_and_values():
     assert padded[0, 0] == 0 and padded[9, 9] == 7
     with pytest.raises(ValueError, match="empty"):
         cut_crop(image, (5, 5, 5, 9))
+
+
+def test_scaled_box_keeps_the_midpoint_at_a_quarter_from_the_bottom():
+    box = CropBox(100, 150, 200, 250, (150.0, 225.0), 50.0)  # the seed's box: side 2 d = 100
+    same = scaled_box(box, 1.0, (400, 300))
+    assert same.box == box.box
+    wide = scaled_box(box, 2.0, (400, 300))
+    assert wide.width == wide.height == 200
+    assert wide.bottom - 225.0 == pytest.approx(0.25 * 200)  # midpoint 1/4 side above bottom
+    assert (wide.left + wide.right) / 2 == pytest.approx(150.0)
+    assert wide.midpoint == box.midpoint and wide.rail_distance_px == box.rail_distance_px
+    assert scaled_box(box, 0.5, (400, 300)).width == 50
+    assert scaled_box(box, 4.0, (400, 300)) is None  # would leave the frame
+    with pytest.raises(ValueError):
+        scaled_box(box, 0.0, (400, 300))

@@ -48,7 +48,7 @@ def fake_render(spec, *, window=None, out_size=None, effects=True):
 
 
 def fake_world():
-    def sample_scene(seed, *, width=1920, height=1080, with_track=True):
+    def sample_scene(seed, *, width=1920, height=1080, with_track=True, style="train"):
         return FakeSpec(int(seed), width, height)
 
     return sample_scene, fake_render, _geometry
@@ -118,6 +118,15 @@ def test_world_crops_and_synth_frames(world, tmp_path):
     assert (tmp_path / "frames" / "s000001_mask.png").exists()
 
 
+def test_synth_frames_of_the_heldout_style(tmp_path):  # the real world: the fake has no style
+    stats = synth.write_synth_frames(
+        tmp_path / "held", 1, seed=1, size=(320, 180), world_style="heldout"
+    )
+    assert stats["world_style"] == "heldout"
+    record = json.loads((tmp_path / "held" / "s000000.json").read_text())
+    assert record["scene"]["style"] == "heldout"
+
+
 def test_world_crops_do_not_depend_on_the_number_of_workers(tmp_path):
     # Frame f is a pure function of (seed, f): two worker processes write the same files as one.
     # The real renderer (workers cannot see a monkeypatch), at 32 px to stay fast.
@@ -181,3 +190,13 @@ def test_railsem19_crops_and_fishy(tmp_path):
         assert sample.image.shape == (224, 224, 3)
         if sample.name.startswith("f"):
             assert sample.has_obstacle and (sample.obstacle_mask * sample.rail_mask).sum() >= 100
+
+
+def test_write_fishy_heldout_world_style_is_recorded(tmp_path):
+    stats = synth.write_fishy(tmp_path / "held", 2, 5, world_style="heldout")
+    assert stats.positives == 2
+    index = json.loads((tmp_path / "held" / "index.json").read_text())
+    assert {record["world_style"] for record in index} == {"heldout"}
+    assert json.loads((tmp_path / "held" / "stats.json").read_text())["world_style"] == "heldout"
+    with pytest.raises(ValueError, match="world_style"):
+        synth.write_fishy(tmp_path / "bad", 1, 5, world_style="test")

@@ -23,6 +23,8 @@ EFFECTS = {
     "gaussian_blur": lambda im: fx.gaussian_blur(im, 1.5),
     "linear_motion_blur": lambda im: fx.linear_motion_blur(im, 5.0, 30.0),
     "zoom_blur": lambda im: fx.zoom_blur(im, 0.02, (30.0, 10.0)),
+    "tone_contrast": lambda im: fx.tone_contrast(im, 1.8),
+    "unsharp_mask": lambda im: fx.unsharp_mask(im, 1.0, 1.0),
     "shade": lambda im: fx.shade(im, np.full((40, 60), 0.5, np.float32)),
     "rain_streaks": lambda im: fx.rain_streaks(im, fx.make_rain_streaks(0, (60, 40), 20.0, 10.0)),
     "sensor_noise": lambda im: fx.sensor_noise(im, np.random.default_rng(1), 3.0, 1.0),
@@ -73,3 +75,61 @@ def test_bad_parameters_raise():
         fx.vignette(np.zeros((4, 4), np.uint8), 0.2)
     with pytest.raises(ValueError, match="density"):
         fx.fog(image, np.zeros((4, 4)), -1.0, (0, 0, 0))
+
+
+def test_tone_contrast_keeps_ends_pivot_and_hue_and_stretches_about_the_pivot():
+    grey = np.linspace(0.0, 1.0, 11, dtype=np.float32)
+    image = np.repeat(np.repeat(grey[None, :, None], 3, axis=2), 2, axis=0)  # (2, 11, 3) greys
+    punchy = fx.tone_contrast(image, 2.0, pivot=0.3)[0, :, 0]
+    assert punchy[0] == 0.0 and punchy[-1] == pytest.approx(1.0)
+    assert fx.tone_contrast(np.full((1, 1, 3), 0.3, np.float32), 2.0, pivot=0.3)[0, 0, 0] == (
+        pytest.approx(0.3)
+    )
+    assert punchy[1] < 0.1 and punchy[6] > 0.6  # 0.1 darker, 0.6 brighter than before
+    flat = fx.tone_contrast(image, 0.6, pivot=0.3)[0, :, 0]
+    assert flat[1] > 0.1 and flat[6] < 0.6
+    assert np.all(np.diff(punchy) > 0) and np.all(np.diff(flat) > 0)  # monotone
+    colour = np.array([[[0.30, 0.20, 0.10]]], np.float32)
+    out = fx.tone_contrast(colour, 2.0)[0, 0]
+    np.testing.assert_allclose(out / out.sum(), colour[0, 0] / colour[0, 0].sum(), rtol=1e-5)
+    with pytest.raises(ValueError):
+        fx.tone_contrast(image, 0.0)
+
+
+def test_unsharp_mask_lifts_edges_and_fine_texture():
+    step = np.zeros((20, 20, 3), np.float32)
+    step[:, 10:] = 0.6
+    out = fx.unsharp_mask(step, 1.0, 1.0)
+    assert (
+        out[5, 10, 0] > 0.6 and out[5, 9, 0] == 0.0
+    )  # overshoot on the bright side (clipped at 0)
+    assert np.allclose(out[5, :5], 0.0) and np.allclose(out[5, 16:], 0.6, atol=1e-3)
+    np.testing.assert_array_equal(fx.unsharp_mask(step, 0.0), step)
+    np.testing.assert_array_equal(fx.unsharp_mask(step, 1.0, 0.1), step)  # too fine to matter
+
+
+def test_zoom_blur_uses_more_copies_for_longer_smears():
+    rng = np.random.default_rng(0)
+    image = rng.random((64, 64, 3)).astype(np.float32)
+    few = fx.zoom_blur(image, 0.5, (0.0, 0.0), steps=6)
+    auto = fx.zoom_blur(image, 0.5, (0.0, 0.0))
+    many = fx.zoom_blur(image, 0.5, (0.0, 0.0), steps=24)
+    # About 45 px of smear (89 px corner distance x 0.5): the automatic count is the 24-copy
+    # streak, not 6 ghost copies.
+    np.testing.assert_allclose(auto, many, atol=1e-6)
+    assert np.abs(few - many).mean() > 1e-3
+
+
+def test_down_up_keeps_shape_and_removes_fine_detail():
+    import cv2
+
+    checker = (np.indices((48, 48)).sum(axis=0) % 2 * 255).astype(np.uint8)
+    image = np.repeat(checker[..., None], 3, axis=2)
+    for cubic in (False, True):
+        soft = fx.down_up(image, 2.0, cubic=cubic)
+        assert soft.shape == image.shape and soft.dtype == np.uint8
+        before = cv2.Laplacian(image[..., 0].astype(np.float64), cv2.CV_64F).var()
+        after = cv2.Laplacian(soft[..., 0].astype(np.float64), cv2.CV_64F).var()
+        assert after < 0.05 * before  # a one-pixel checkerboard averages to flat grey
+    with pytest.raises(ValueError, match="factor"):
+        fx.down_up(image, 1.0)
