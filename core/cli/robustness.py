@@ -14,7 +14,7 @@ import json
 import time
 from pathlib import Path
 
-from core.cli.score import add_weights_arguments
+from core.cli.score import add_weights_arguments, set_threads
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -60,15 +60,6 @@ def _is_railmask(args: argparse.Namespace) -> bool:
     return str(load_card(args.weights).get("model", "")).startswith("railmask")
 
 
-def _set_threads(threads: int | None) -> None:
-    import torch
-
-    if threads is not None:
-        if threads < 1:
-            raise ValueError(f"--threads must be >= 1, got {threads}")
-        torch.set_num_threads(threads)
-
-
 def run(args: argparse.Namespace) -> int:
     from core.io.images import write_text
     from core.robustness import (
@@ -99,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     if is_railmask:
-        _set_threads(args.threads)
+        set_threads(args)
         print(f"weights {args.weights} (rail-mask proposer)  data {args.data}  seed {args.seed}")
         print(table_header("railmask"), flush=True)
         report = railmask_report(

@@ -31,16 +31,21 @@ def add_weights_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
 
 
-def detector_from_args(args: argparse.Namespace):
-    """Build the LocalDetector the arguments name, after setting the torch thread count."""
+def set_threads(args: argparse.Namespace) -> None:
+    """Apply --threads to torch (None keeps torch's choice)."""
     import torch
-
-    from core.detect.pipeline import LocalDetector
 
     if args.threads is not None:
         if args.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
+
+
+def detector_from_args(args: argparse.Namespace):
+    """Build the LocalDetector the arguments name, after setting the torch thread count."""
+    from core.detect.pipeline import LocalDetector
+
+    set_threads(args)
     if args.untrained:
         return LocalDetector.untrained(device=args.device)
     return LocalDetector.from_weights(args.weights, device=args.device)

@@ -501,8 +501,10 @@ def write_fishy(
         FishyStats (also in stats.json).
     """
     n, (width, height) = _check_n(n), _check_size(size)
-    if world_style not in ("train", "heldout"):
-        raise ValueError(f"world_style must be 'train' or 'heldout', got {world_style!r}")
+    from core.world.scene import WORLD_STYLES
+
+    if world_style not in WORLD_STYLES:  # here, not only in the workers: fail before rendering
+        raise ValueError(f"world_style must be one of {WORLD_STYLES}, got {world_style!r}")
     if obstacles_per_frame < 1:
         raise ValueError(f"obstacles_per_frame must be >= 1, got {obstacles_per_frame}")
     if workers < 1:
