@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import streamlit as st
 
-from ui import state, widgets
+from ui import common, state
 
 
 @dataclass(frozen=True, slots=True)
@@ -27,6 +27,9 @@ PAGES = (
     PageEntry("pages/detect.py", "Detect", ":material/search:", is_default=True),
     PageEntry("pages/teach.py", "Teach the method", ":material/school:"),
     PageEntry("pages/evaluate.py", "Evaluate", ":material/monitoring:"),
+    PageEntry("pages/label.py", "Label", ":material/draw:"),
+    PageEntry("pages/reproject.py", "Reproject", ":material/straighten:"),
+    PageEntry("pages/train.py", "Adapt to your line", ":material/model_training:"),
 )
 
 
@@ -36,7 +39,7 @@ def main() -> None:
     router = st.navigation(
         [st.Page(p.path, title=p.title, icon=p.icon, default=p.is_default) for p in PAGES]
     )
-    widgets.sidebar()
+    common.sidebar()
     router.run()
 
 

@@ -21,6 +21,8 @@ COMMANDS = (
     "detect",
     "probe",
     "robustness",
+    "adapt",
+    "reproject",
     "bench",
 )
 

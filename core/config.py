@@ -12,6 +12,8 @@ frozen dataclasses; the recipe schemas below are the ones RailSight trains from.
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
 import os
 import tomllib
 import types
@@ -259,6 +261,8 @@ class TrainConfig:
             CPUs with AMX / AVX512-BF16, several times slower on others; the loss and the weights
             stay float32); or "auto": bfloat16 where the CPU has it natively, else float32 (the
             card's ``throughput.precision`` says which ran).
+        init_weights: start from these weights (a shipped name or a ``.safetensors`` path of the
+            same model) instead of a fresh initialisation: fine-tuning, as `core adapt` does.
     """
 
     steps: int = 1500
@@ -275,6 +279,7 @@ class TrainConfig:
     threads: int = 2
     log_every: int = 10
     precision: Literal["float32", "bfloat16", "auto"] = "float32"
+    init_weights: str = ""
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1:
@@ -377,6 +382,10 @@ class PatchDataConfig:
             log-uniform per crop, for the object crops and the validation set
             (`core.data.synth.write_fishy`); (1, 1) is the seed's rule. Real crops hold anything
             from a close-up of the track to mostly surroundings (rail_frac 0.16-0.52).
+        objects_folder: optional FishyRails folder-format set (``fNAME`` crops with
+            NAME_obstacle.png, ``cNAME`` clean twins; e.g. a line's own crops from `core adapt`):
+            its obstacle crops join the object crops (the obstacle "not railway" everywhere), its
+            clean crops join the positives ("" for none).
         val_fishy: FishyRails validation crops for the card's metrics and default (K, θ).
         val_seed: seed of the validation set; must differ from `crops_seed`.
     """
@@ -397,6 +406,7 @@ class PatchDataConfig:
     objects_per_frame: int = 1
     object_twins: bool = False
     crop_scale: tuple[float, float] = (1.0, 1.0)
+    objects_folder: str = ""
     val_fishy: int = 120
     val_seed: int = 900_000
 
@@ -564,6 +574,43 @@ class RailMaskRecipe:
 
 Recipe = PatchClassRecipe | RailMaskRecipe
 RECIPE_KINDS: dict[str, type] = {"patchclass": PatchClassRecipe, "railmask": RailMaskRecipe}
+
+
+def _toml_value(value: Any, where: str) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{where}: {value!r} has no TOML form here")
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a valid TOML basic string
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v, where) for v in value) + "]"
+    if isinstance(value, Mapping):
+        items = (f"{json.dumps(str(k))} = {_toml_value(v, where)}" for k, v in value.items())
+        return "{" + ", ".join(items) + "}"
+    raise ValueError(f"{where}: cannot write {type(value).__name__} to TOML")
+
+
+def to_toml(config: Mapping[str, Mapping[str, Any]], header: str = "") -> str:
+    """A recipe (``to_dict`` output: sections of plain values) as TOML text, `load_toml` round trip.
+
+    Args:
+        config: ``{section: {key: value}}``; values are booleans, numbers, strings, arrays of
+            them, or tables (written inline, e.g. ``model.overrides``).
+        header: comment lines put first (each prefixed with ``# ``).
+
+    Raises:
+        ValueError: a value TOML cannot hold (NaN, None, objects).
+    """
+    lines = [f"# {line}".rstrip() for line in header.splitlines()]
+    for section, table in config.items():
+        if not isinstance(table, Mapping):
+            raise ValueError(f"{section}: a recipe section must be a table")
+        lines += ["", f"[{section}]"]
+        lines += [f"{key} = {_toml_value(v, f'{section}.{key}')}" for key, v in table.items()]
+    return "\n".join(lines).lstrip("\n") + "\n"
 
 
 def parse_recipe(data: Mapping[str, Any], overrides: Sequence[str] = ()) -> Recipe:

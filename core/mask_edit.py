@@ -1,11 +1,13 @@
-"""Turn strokes drawn on the app's canvas into rail-mask edits, and keep an undo history.
+"""Turn strokes drawn on the app's canvas into mask edits, and keep an undo/redo history.
 
 The drawing component (streamlit-drawable-canvas) has no eraser, so the app paints with two colours:
 strokes and polygon fills in `ADD_COLOUR` set rail pixels, those in `ERASE_COLOUR` clear them. The
 canvas hands back its raster as RGBA at canvas size (often smaller or larger than the image); this
 module classifies each painted canvas pixel by colour, maps it onto the image grid through the
 canvas's `background_fit` and applies it to the mask. Raster order means the last stroke on top
-wins, like a real eraser.
+wins, like a real eraser. The Label page paints two masks (rail, obstacle) with more inks
+(`LABEL_INKS`, `merge_canvas_layers`) and builds shapes from points (`fill_between_rails`,
+`fill_polygon`, `fill_box`).
 
 Conventions: masks are (H, W) uint8 in {0, 1} (the rail mask E of the paper); canvas rasters are
 (h, w, 4) uint8 RGBA; x is the column and y the row.
@@ -237,17 +239,23 @@ def fill_polygon(mask: np.ndarray, points_xy: np.ndarray, value: int) -> np.ndar
 
 @dataclass(slots=True)
 class MaskHistory:
-    """Committed rail masks, newest last, so an edit can be undone.
+    """Committed masks, newest last, so an edit can be undone, and undone edits redone.
 
     Masks are stored bit-packed (a 1920x1080 mask takes 259 kB, not 2 MB), and at most `max_depth`
-    are kept: the oldest is dropped first.
+    are kept on each stack: the oldest is dropped first. Any shape of 0/1 array works, e.g. the
+    Label page keeps its rail and obstacle masks together as one (2, H, W) stack.
+
+    `push` + `pop` is the plain undo stack (`pop` forgets the state); `undo(current)` and
+    `redo(current)` move between the two stacks, and a new `push` (a new edit) drops the redo
+    stack, as in every editor.
 
     Attributes:
-        max_depth: how many earlier masks to keep.
+        max_depth: how many earlier (and later) masks to keep.
     """
 
     max_depth: int = 20
-    _packed: list[tuple[tuple[int, int], np.ndarray]] = field(default_factory=list)
+    _packed: list[tuple[tuple[int, ...], np.ndarray]] = field(default_factory=list)
+    _redo: list[tuple[tuple[int, ...], np.ndarray]] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self._packed)
@@ -256,22 +264,55 @@ class MaskHistory:
     def can_undo(self) -> bool:
         return bool(self._packed)
 
-    def push(self, mask: np.ndarray) -> None:
-        """Remember `mask` ((H, W) uint8 in {0, 1}) as the state to return to on undo."""
+    @property
+    def can_redo(self) -> bool:
+        return bool(self._redo)
+
+    @staticmethod
+    def _pack(mask: np.ndarray) -> tuple[tuple[int, ...], np.ndarray]:
         mask = np.asarray(mask)
-        self._packed.append((mask.shape, np.packbits(mask > 0)))
-        del self._packed[: max(0, len(self._packed) - self.max_depth)]
+        return mask.shape, np.packbits(mask > 0)
+
+    @staticmethod
+    def _unpack(entry: tuple[tuple[int, ...], np.ndarray]) -> np.ndarray:
+        shape, bits = entry
+        count = int(np.prod(shape))
+        return np.unpackbits(bits, count=count).reshape(shape).astype(np.uint8)
+
+    def _trim(self, stack: list) -> None:
+        del stack[: max(0, len(stack) - self.max_depth)]
+
+    def push(self, mask: np.ndarray) -> None:
+        """Remember `mask` (uint8 in {0, 1}) as the state to return to on undo; clears redo."""
+        self._packed.append(self._pack(mask))
+        self._trim(self._packed)
+        self._redo.clear()
 
     def pop(self) -> np.ndarray | None:
         """Return the most recent remembered mask and forget it; None when there is none."""
         if not self._packed:
             return None
-        shape, bits = self._packed.pop()
-        count = shape[0] * shape[1]
-        return np.unpackbits(bits, count=count).reshape(shape).astype(np.uint8)
+        return self._unpack(self._packed.pop())
+
+    def undo(self, current: np.ndarray) -> np.ndarray | None:
+        """Step back: return the previous mask and keep `current` for `redo`; None if none."""
+        if not self._packed:
+            return None
+        self._redo.append(self._pack(current))
+        self._trim(self._redo)
+        return self._unpack(self._packed.pop())
+
+    def redo(self, current: np.ndarray) -> np.ndarray | None:
+        """Step forward again after `undo`, keeping `current` for undo; None if nothing to redo."""
+        if not self._redo:
+            return None
+        self._packed.append(self._pack(current))
+        self._trim(self._packed)
+        return self._unpack(self._redo.pop())
 
     def clear(self) -> None:
         self._packed.clear()
+        self._redo.clear()
 
 
 def resize_for_canvas(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -292,3 +333,231 @@ def resize_for_canvas(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     shrinking = width < image.shape[1]
     method = Image.Resampling.BOX if shrinking else Image.Resampling.BILINEAR
     return np.asarray(Image.fromarray(image).resize((width, height), method), dtype=np.uint8)
+
+
+# ---------------------------------------------------------------------------------------------
+# Label page: several inks on one canvas, shapes from points, canvas objects
+
+# Obstacle inks and rail markers beside the rail brush's two colours. Chosen so that a 0.6-opacity
+# stroke of any ink over any other still classifies as the top ink (tests check every pair), and
+# apart from the mask tints the app paints under the canvas.
+OBSTACLE_COLOUR = (255, 120, 0)
+OBSTACLE_ERASE_COLOUR = (0, 0, 0)
+LEFT_RAIL_COLOUR = (255, 255, 255)
+RIGHT_RAIL_COLOUR = (0, 230, 255)
+
+RAIL_LAYER = 0
+OBSTACLE_LAYER = 1
+MARKER = -1  # an ink that marks points and edits no mask
+
+
+@dataclass(frozen=True, slots=True)
+class Ink:
+    """A canvas colour and what painting with it does.
+
+    Attributes:
+        colour: RGB of the ink.
+        layer: index of the mask it edits (`RAIL_LAYER`, `OBSTACLE_LAYER`), or `MARKER`.
+        value: 1 sets pixels of that mask, 0 clears them.
+    """
+
+    colour: tuple[int, int, int]
+    layer: int
+    value: int
+
+
+LABEL_INKS = (
+    Ink(ADD_COLOUR, RAIL_LAYER, 1),
+    Ink(ERASE_COLOUR, RAIL_LAYER, 0),
+    Ink(OBSTACLE_COLOUR, OBSTACLE_LAYER, 1),
+    Ink(OBSTACLE_ERASE_COLOUR, OBSTACLE_LAYER, 0),
+    Ink(LEFT_RAIL_COLOUR, MARKER, 0),
+    Ink(RIGHT_RAIL_COLOUR, MARKER, 0),
+)
+
+
+def classify_inks(rgba: np.ndarray, inks: tuple[Ink, ...] = LABEL_INKS) -> np.ndarray:
+    """Label each canvas pixel with the nearest ink (in RGB) of `inks`.
+
+    Like `classify_strokes`, a pixel counts as painted when its alpha is at least
+    `MIN_PAINT_ALPHA`.
+
+    Args:
+        rgba: (h, w, 4) uint8 canvas raster.
+        inks: the inks in use.
+
+    Returns:
+        (h, w) int8: 0 where unpainted, else 1 + the index of the ink in `inks`.
+    """
+    rgba = np.asarray(rgba)
+    if rgba.ndim != 3 or rgba.shape[2] != 4:
+        raise ValueError(f"canvas data must be (h, w, 4) RGBA, got shape {rgba.shape}")
+    rgb = rgba[..., :3].astype(np.int32)
+    palette = np.array([ink.colour for ink in inks], dtype=np.int32)  # (K, 3)
+    distance = ((rgb[:, :, None, :] - palette[None, None]) ** 2).sum(axis=3)  # (h, w, K)
+    nearest = distance.argmin(axis=2).astype(np.int8) + 1
+    return np.where(rgba[..., 3] >= MIN_PAINT_ALPHA, nearest, 0).astype(np.int8)
+
+
+def merge_canvas_layers(
+    layers: np.ndarray,
+    rgba: np.ndarray | None,
+    fit: CanvasFit | None = None,
+    inks: tuple[Ink, ...] = LABEL_INKS,
+) -> np.ndarray:
+    """Apply everything painted on the canvas to a stack of masks, each ink to its own layer.
+
+    Args:
+        layers: (L, H, W) uint8 in {0, 1}, e.g. (rail mask, obstacle mask).
+        rgba: (h, w, 4) uint8 canvas raster, or None (nothing drawn).
+        fit: the image's placement on the canvas; None means stretched over the whole canvas.
+        inks: the inks in use; `MARKER` inks change nothing.
+
+    Returns:
+        A new (L, H, W) uint8 stack in {0, 1}.
+    """
+    layers = (np.asarray(layers) > 0).astype(np.uint8)
+    if layers.ndim != 3:
+        raise ValueError(f"layers must be (L, H, W), got shape {layers.shape}")
+    if rgba is None:
+        return layers
+    labels = classify_inks(rgba, inks)
+    shape = layers.shape[1:]
+    if fit is None:
+        fit = CanvasFit.stretched((labels.shape[1], labels.shape[0]), shape)
+    on_image = labels_on_image(labels, fit, shape)
+    for index, ink in enumerate(inks, start=1):
+        if ink.layer == MARKER:
+            continue
+        if not 0 <= ink.layer < layers.shape[0]:
+            raise ValueError(f"ink {ink.colour} edits layer {ink.layer}; there are {len(layers)}")
+        layers[ink.layer][on_image == index] = ink.value
+    return layers
+
+
+def painted_layers(rgba: np.ndarray | None, inks: tuple[Ink, ...] = LABEL_INKS) -> frozenset[int]:
+    """The layers the canvas raster would edit (markers excluded); empty when nothing is painted."""
+    if rgba is None:
+        return frozenset()
+    present = np.unique(classify_inks(rgba, inks))
+    return frozenset(inks[i - 1].layer for i in present if i > 0 and inks[i - 1].layer != MARKER)
+
+
+def rails_polygon(left_xy: np.ndarray, right_xy: np.ndarray) -> np.ndarray:
+    """The polygon between two rails clicked as points: left near -> far, then right far -> near.
+
+    Points are sorted by y: near is the bottom of the image (large y). Each rail needs at least two
+    points; the order in which they were clicked does not matter.
+
+    Args:
+        left_xy: (N, 2) points (x, y) along the left rail, image px.
+        right_xy: (M, 2) points along the right rail.
+
+    Returns:
+        (N + M, 2) float64 polygon vertices (x, y).
+
+    Raises:
+        ValueError: fewer than two points on a rail.
+    """
+    left = np.asarray(left_xy, dtype=np.float64).reshape(-1, 2)
+    right = np.asarray(right_xy, dtype=np.float64).reshape(-1, 2)
+    if len(left) < 2 or len(right) < 2:
+        raise ValueError(
+            "fill between rails needs at least 2 points along each rail (near and far), got "
+            f"{len(left)} on the left rail and {len(right)} on the right rail"
+        )
+    left_near_to_far = left[np.argsort(-left[:, 1], kind="stable")]
+    right_far_to_near = right[np.argsort(right[:, 1], kind="stable")]
+    return np.concatenate([left_near_to_far, right_far_to_near])
+
+
+def fill_between_rails(
+    mask: np.ndarray, left_xy: np.ndarray, right_xy: np.ndarray, value: int = 1
+) -> np.ndarray:
+    """Fill the track between two clicked rails (the seed's rail mask: rails + area between).
+
+    Args:
+        mask: (H, W) uint8 in {0, 1}.
+        left_xy: (N >= 2, 2) points (x, y) along the left rail, image px, any order.
+        right_xy: (M >= 2, 2) points along the right rail.
+        value: 1 adds the track, 0 removes it.
+
+    Returns:
+        A new (H, W) uint8 mask.
+
+    Raises:
+        ValueError: fewer than two points on a rail.
+    """
+    return fill_polygon(mask, rails_polygon(left_xy, right_xy), value)
+
+
+def fill_box(
+    mask: np.ndarray, box: tuple[float, float, float, float], value: int = 1
+) -> np.ndarray:
+    """Fill a box (left, top, right, bottom), right/bottom exclusive, image px; clipped to the mask.
+
+    Fractional edges round to the nearest pixel edge.
+
+    Returns:
+        A new (H, W) uint8 mask.
+    """
+    if value not in (0, 1):
+        raise ValueError(f"fill value must be 0 or 1, got {value}")
+    h, w = np.asarray(mask).shape[:2]
+    left, top, right, bottom = (round(float(v)) for v in box)
+    left, right = max(0, min(left, right)), min(w, max(left, right))
+    top, bottom = max(0, min(top, bottom)), min(h, max(top, bottom))
+    edited = (np.asarray(mask) > 0).astype(np.uint8)
+    edited[top:bottom, left:right] = value
+    return edited
+
+
+def canvas_to_image(points_xy: np.ndarray, fit: CanvasFit) -> np.ndarray:
+    """Map canvas px (x, y) to image px through the canvas fit. Returns (N, 2) float64."""
+    points = np.asarray(points_xy, dtype=np.float64).reshape(-1, 2)
+    return np.stack(
+        [(points[:, 0] - fit.offset_x) / fit.scale_x, (points[:, 1] - fit.offset_y) / fit.scale_y],
+        axis=1,
+    )
+
+
+def parse_css_colour(text: str) -> tuple[int, int, int] | None:
+    """RGB of a CSS ``rgb(...)`` / ``rgba(...)`` / ``#rrggbb`` colour; None if not one of those."""
+    text = str(text).strip().lower()
+    if text.startswith("#") and len(text) == 7:
+        try:
+            return tuple(int(text[i : i + 2], 16) for i in (1, 3, 5))  # type: ignore[return-value]
+        except ValueError:
+            return None
+    if text.startswith(("rgb(", "rgba(")) and text.endswith(")"):
+        parts = text[text.index("(") + 1 : -1].split(",")
+        try:
+            return tuple(int(round(float(p))) for p in parts[:3])  # type: ignore[return-value]
+        except ValueError:
+            return None
+    return None
+
+
+_ORIGIN = {"left": 0.0, "top": 0.0, "center": 0.5, "right": 1.0, "bottom": 1.0}
+
+
+def canvas_points(json_data: dict | None) -> list[tuple[float, float, tuple[int, int, int] | None]]:
+    """The points placed in the canvas's ``point`` mode: (x, y, RGB of the fill), canvas px.
+
+    The component draws each point as a Fabric circle; its centre is recovered from the circle's
+    origin, radius, scale and stroke (``left``/``top`` refer to the origin corner).
+    """
+    points = []
+    for obj in (json_data or {}).get("objects", []):
+        if str(obj.get("type", "")).lower() != "circle":
+            continue
+        radius = float(obj.get("radius", 0.0))
+        stroke = float(obj.get("strokeWidth", 0.0) or 0.0)
+        width = 2 * radius * float(obj.get("scaleX", 1.0)) + stroke
+        height = 2 * radius * float(obj.get("scaleY", 1.0)) + stroke
+        origin_x = _ORIGIN.get(obj.get("originX", "left"), 0.0)
+        origin_y = _ORIGIN.get(obj.get("originY", "top"), 0.0)
+        x = float(obj.get("left", 0.0)) + (0.5 - origin_x) * width
+        y = float(obj.get("top", 0.0)) + (0.5 - origin_y) * height
+        points.append((x, y, parse_css_colour(obj.get("fill") or obj.get("stroke") or "")))
+    return points

@@ -2,29 +2,32 @@
 
 import streamlit as st
 
-from ui import widgets
+from ui import common, detect, train
 
 st.title("Detect obstacles on the track")
 st.caption(
     "Pick or upload an image, check the rail mask, then move K and theta to see the detections "
     "change live. Settings are kept in the URL, so a link reproduces this view."
 )
-weights = widgets.require_weights()
+weights = common.require_weights()
 
 st.subheader("1. Image")
-picture = widgets.picture_input("detect", bind_sample=True)
+picture = common.picture_input("detect", bind_sample=True, offer_reprojected=True)
 if picture is None:
     st.stop()
 
 st.subheader("2. Rail mask")
-edited = widgets.rail_mask_input(picture)
+edited = common.rail_mask_input(picture)
 if edited is None:
     st.stop()
 with st.expander("Check and correct the rail mask", expanded=True):
-    widgets.mask_editor(picture, edited)
-if not widgets.mask_is_usable(edited.mask):
+    common.mask_editor(picture, edited)
+if not common.mask_is_usable(edited.mask):
     st.stop()
 
 st.subheader("3. Detections")
-widgets.score_picture(weights, picture, edited.mask)
-widgets.detection_results(weights, picture, edited.mask)
+detect.score_picture(weights, picture, edited.mask)
+detect.detection_results(weights, picture, edited.mask)
+
+st.subheader("4. Your own line")
+train.adapt_to_uploads(weights)

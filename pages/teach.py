@@ -2,30 +2,30 @@
 
 import streamlit as st
 
-from ui import cache, widgets
+from ui import cache, common, teach
 
 st.title("How the local detector works")
-weights = widgets.require_weights()
+weights = common.require_weights()
 names = cache.local_weight_names()
-widgets.method_comparison(names)
+teach.method_comparison(names)
 
 st.subheader("1. Pick an image")
-picture = widgets.picture_input("teach")
+picture = common.picture_input("teach")
 if picture is None:
     st.stop()
-rail_mask = widgets.teach_rail_mask(picture)
+rail_mask = teach.teach_rail_mask(picture)
 if rail_mask is None:
     st.stop()
-fields = widgets.receptive_fields(names)
+fields = teach.receptive_fields(names)
 
 st.subheader("2. The patch the network sees")
 st.caption(
     "Each pixel is classified from the square around it and nothing else. Squares: one per K_p."
 )
-widgets.patch_explorer(picture, fields)
+teach.patch_explorer(picture, fields)
 
 st.subheader("3. Anomaly maps for every receptive field")
-widgets.maps_side_by_side(picture, rail_mask, fields)
+teach.maps_side_by_side(picture, rail_mask, fields)
 
 st.subheader(f"4. From anomaly map to detection ({weights})")
-widgets.pipeline_walkthrough(weights, picture, rail_mask)
+teach.pipeline_walkthrough(weights, picture, rail_mask)

@@ -18,6 +18,9 @@ import streamlit as st
 if TYPE_CHECKING:
     from core.detect.localise import Localisation
     from core.detect.pipeline import LocalDetector, ScoreResult
+    from core.geometry.camera import Camera
+    from core.geometry.trackmap import GeoPose, Pose, TrackMap
+    from core.label import LabelEntry, LabelFolder
     from core.teach import PipelineStep
 
 # Shown images are shrunk to this width: the browser displays at most ~1000 px per panel, and a
@@ -272,7 +275,7 @@ def detection_views(
     """Localise on the cached anomaly map and build every view of the Detect page.
 
     The large downloads (full-resolution overlay, anomaly map) are not built here but when a
-    download is clicked (`ui.widgets.detection_downloads`), so cached entries stay small.
+    download is clicked (`ui.detect.detection_downloads`), so cached entries stay small.
 
     Args:
         weights: shipped weights name.
@@ -430,6 +433,155 @@ def dataset_image(path: str) -> np.ndarray:
     from core.teach import shrink_to_width
 
     return shrink_to_width(read_image(path), PANEL_WIDTH_PX)
+
+
+# ---------------------------------------------------------------------------------------------
+# Label page
+
+# Committed masks under the canvas: rail in the Detect page's blue, obstacles in red (the inks
+# drawn on top are green/magenta for rail and orange/black for obstacles).
+LABEL_OBSTACLE_TINT = (255, 40, 40)
+RAIL_MARKER_RADIUS_PX = 4
+
+
+@st.cache_data(ttl=10, show_spinner=False)
+def label_folders(root: str) -> list[str]:
+    """Folders under the data root that hold images (`core.label.find_image_folders`)."""
+    from core.label import find_image_folders
+
+    return find_image_folders(root)
+
+
+def label_entries(folder: LabelFolder) -> list[LabelEntry]:
+    """The folder's images with their status; re-read whenever the folder changes.
+
+    Keyed on the folder's mtime: every save renames files into it, which changes the mtime, so
+    another annotator's save shows up at the next rerun (and at the latest after the 30 s ttl).
+    """
+    import os
+
+    stamp = os.stat(folder.path).st_mtime_ns
+    return _label_entries(str(folder.data_root), str(folder.path), stamp)
+
+
+@st.cache_data(ttl=30, max_entries=16, show_spinner=False)
+def _label_entries(root: str, path: str, stamp: int) -> list[LabelEntry]:
+    from core.label import LabelFolder
+
+    return LabelFolder(root, path).entries()
+
+
+def label_image(folder: LabelFolder, name: str) -> np.ndarray:
+    """The image `name` of `folder` ((H, W, 3) uint8), cached per file version (mtime)."""
+    path = folder.image_path(name)
+    return _label_image(str(folder.data_root), str(folder.path), name, path.stat().st_mtime_ns)
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def _label_image(root: str, path: str, name: str, stamp: int) -> np.ndarray:
+    from core.label import LabelFolder
+
+    return LabelFolder(root, path).read_image(name)
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def label_canvas_background(
+    image: np.ndarray,
+    layers: np.ndarray,
+    left_rail: tuple[tuple[float, float], ...],
+    right_rail: tuple[tuple[float, float], ...],
+    size: tuple[int, int],
+    opacity: float,
+) -> np.ndarray:
+    """The canvas background: the image, the rail and obstacle masks tinted on it, rail points.
+
+    Args:
+        image: (H, W, 3) uint8.
+        layers: (2, H, W) uint8 {0, 1}: rail mask, obstacle mask.
+        left_rail: points (x, y) clicked on the left rail, image px.
+        right_rail: points on the right rail.
+        size: (width, height) of the canvas.
+        opacity: of the mask tints; 0 shows the bare image.
+
+    Returns:
+        (height, width, 3) uint8.
+    """
+    from skimage.draw import disk
+
+    from core import viz
+    from core.mask_edit import LEFT_RAIL_COLOUR, RIGHT_RAIL_COLOUR, resize_for_canvas
+
+    shown = image
+    if opacity > 0:
+        shown = viz.mask_overlay(shown, layers[0], opacity=opacity, colour=MASK_COLOUR)
+        shown = viz.mask_overlay(shown, layers[1], opacity=opacity, colour=LABEL_OBSTACLE_TINT)
+    background = resize_for_canvas(shown, size).copy()
+    scale_x, scale_y = size[0] / image.shape[1], size[1] / image.shape[0]
+    for points, colour in ((left_rail, LEFT_RAIL_COLOUR), (right_rail, RIGHT_RAIL_COLOUR)):
+        for x, y in points:
+            centre = ((y + 0.5) * scale_y, (x + 0.5) * scale_x)  # (row, col), canvas px
+            outline = disk(centre, RAIL_MARKER_RADIUS_PX + 1.5, shape=background.shape[:2])
+            background[outline] = (0, 0, 0)
+            background[disk(centre, RAIL_MARKER_RADIUS_PX, shape=background.shape[:2])] = colour
+    return background
+
+
+# ---------------------------------------------------------------------------------------------
+# Reproject page
+
+
+@dataclass(frozen=True, slots=True)
+class ReprojectionView:
+    """What the Reproject page shows for one camera, track map, pose and image.
+
+    Attributes:
+        mask: (H, W) uint8 {0, 1} at the image's size (the camera's frame without an image).
+        overlay: (h, w, 3) uint8 the mask tinted over the image (or black), display size.
+        num_tracks: tracks of the map in view range (`core.geometry.trackmap.tracks_ahead`).
+    """
+
+    mask: np.ndarray
+    overlay: np.ndarray
+    num_tracks: int
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def calibration(data: bytes, name: str) -> Camera:
+    """An uploaded calibration file as a `Camera` (`core.geometry.calibration.read_camera`)."""
+    from core.geometry.calibration import read_camera
+
+    return read_camera(data, name=name)
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def track_map(data: bytes, name: str) -> TrackMap:
+    """An uploaded CSV / GeoJSON track map (`core.geometry.trackmap.read_track_map`)."""
+    from core.geometry.trackmap import read_track_map
+
+    return read_track_map(data, name=name)
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def reprojection(
+    camera: Camera,
+    track_map: TrackMap,
+    pose: Pose | GeoPose,
+    gauge_m: float,
+    rail_head_m: float,
+    image: np.ndarray | None,
+    opacity: float,
+) -> ReprojectionView:
+    """The rail mask of `track_map` seen from `pose` by `camera`, and its overlay on `image`."""
+    from core import viz
+    from core.geometry.trackmap import reproject, tracks_ahead
+    from core.teach import shrink_to_width
+
+    tracks = tracks_ahead(track_map, pose, gauge_m=gauge_m, rail_head_m=rail_head_m)
+    size = (camera.width, camera.height) if image is None else (image.shape[1], image.shape[0])
+    mask = reproject(camera, tracks, size)
+    background = np.zeros((size[1], size[0], 3), np.uint8) if image is None else image
+    overlay = viz.mask_overlay(background, mask, opacity=opacity, colour=MASK_COLOUR)
+    return ReprojectionView(mask, shrink_to_width(overlay, DISPLAY_WIDTH_PX), len(tracks))
 
 
 def clear_all() -> None:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import itertools
 import json
 from collections import Counter
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -395,23 +396,76 @@ def _fishy_frame_positives(frame: int) -> _FramePositives:
             zoomed = scaled_box(box, float(np.exp(rng.uniform(low, high))), (width, height))
             if zoomed is not None and len(_foot_candidates(zoomed, points, distances)):
                 box = zoomed
-        scale = box.width / job.out  # frame px per crop px
         clean = render(spec, window=box.box, out_size=(job.out, job.out))
         rail_mask = (clean.rail_mask > 0).astype(np.uint8)
-        feet = _foot_candidates(box, points, distances)
+        paste = _CropPaste(box, points, distances, (width, height), job)
+        hit, rejected = paste.into(clean.image, rail_mask, bank, rng)
+        result.rejected += rejected
+        if hit is not None:
+            pasted, inside, record = hit
+            record = {
+                "frame": frame,
+                "crop": k,
+                "scene_seed": scene_seed,
+                "world_style": job.world_style,
+                "crop_box": list(box.box),
+                **record,
+            }
+            stem = f"{frame:06d}_{k:02d}"
+            result.positives.append(
+                (stem, pasted.image, clean.image, rail_mask, pasted.label, inside, record)
+            )
+    return result
+
+
+@dataclass(frozen=True)
+class _CropPaste:
+    """Paste one obstacle into a crop, standing on the main track (shared by world and own frames).
+
+    Attributes:
+        box: the crop's box in frame px.
+        points: (N, 2) main-track midpoints in frame px; distances: (N,) rail distance there, px.
+        frame_size: (width, height) of the frame.
+        job: attempts, positive rule and paste config (a `_FishyJob`; its `out` is the crop side).
+    """
+
+    box: CropBox
+    points: np.ndarray
+    distances: np.ndarray
+    frame_size: tuple[int, int]
+    job: _FishyJob
+
+    def into(
+        self, image: np.ndarray, rail_mask: np.ndarray, bank, rng: np.random.Generator
+    ) -> tuple[tuple[Any, np.ndarray, dict[str, Any]] | None, int]:
+        """Up to ``job.attempts`` draws of a foot point and an obstacle until one passes the rule.
+
+        Args:
+            image: (out, out, 3) uint8 clean crop.
+            rail_mask: (out, out) uint8 {0, 1}, the crop's rail mask.
+            bank: the `ObstacleBank` drawn from.
+            rng: the generator of every draw.
+
+        Returns:
+            ((pasted, in-rail obstacle pixels, record) or None, rejected attempts).
+        """
+        job, box = self.job, self.box
+        scale = box.width / job.out  # frame px per crop px
+        feet = _foot_candidates(box, self.points, self.distances)
         needed = max(job.min_obstacle_px, job.min_rail_fraction * float(rail_mask.sum()))
+        rejected = 0
         for _ in range(job.attempts):
             j = int(feet[int(rng.integers(len(feet)))])
-            mx, my = points[j]
+            mx, my = self.points[j]
             obstacle = bank.sample(rng)
             pasted = paste_obstacle(
-                clean.image,
+                image,
                 rail_mask,
                 midpoint_xy=((mx - box.left) / scale, (my - box.top) / scale),
-                rail_distance_px=float(distances[j]) / scale,
+                rail_distance_px=float(self.distances[j]) / scale,
                 obstacle=obstacle,
                 rng=rng,
-                frame_size=(width, height),
+                frame_size=self.frame_size,
                 frame_offset=(box.left, box.top),
                 frame_scale=scale,
                 config=job.config,
@@ -419,31 +473,15 @@ def _fishy_frame_positives(frame: int) -> _FramePositives:
             inside = (pasted.label == OBSTACLE_LABEL) & (rail_mask > 0)
             if inside.sum() >= needed:
                 record = {
-                    "frame": frame,
-                    "crop": k,
-                    "scene_seed": scene_seed,
-                    "world_style": job.world_style,
-                    "crop_box": list(box.box),
                     "category": obstacle.category,
                     "group": obstacle.group,
                     "source": obstacle.source,
                     "foot_frame_xy": [float(mx), float(my)],
-                    "rail_distance_px": float(distances[j]),
+                    "rail_distance_px": float(self.distances[j]),
                 }
-                result.positives.append(
-                    (
-                        f"{frame:06d}_{k:02d}",
-                        pasted.image,
-                        clean.image,
-                        rail_mask,
-                        pasted.label,
-                        inside,
-                        record,
-                    )
-                )
-                break
-            result.rejected += 1
-    return result
+                return (pasted, inside, record), rejected
+            rejected += 1
+        return None, rejected
 
 
 def write_fishy(
@@ -699,6 +737,116 @@ def write_fishy_railsem19(
             "out": out,
             "voc": voc is not None,
             "range": [start, end],
+        }
+    )
+
+
+def write_fishy_frames(
+    frames: Iterable[tuple[str, np.ndarray, np.ndarray]],
+    out_dir: str | Path,
+    *,
+    bank,
+    seed: int,
+    variants: int = 1,
+    crop_scale: tuple[float, float] = (1.0, 1.0),
+    out: int = 224,
+    min_obstacle_px: int = 100,
+    min_rail_fraction: float = 0.01,
+    attempts: int = 6,
+    config: PasteConfig | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> FishyStats:
+    """FishyRails from your own frames and rail masks (no polylines needed), folder format.
+
+    Each frame's main track is found in its mask (`core.data.crops.main_track_profile`); the
+    seed-§1.3 crops along it (`crop_boxes_from_mask`) each get `variants` pastes, every one with
+    its own zoom (log-uniform in `crop_scale`), foot point and obstacle, at crop scale with the
+    frame geometry as `write_fishy` does. Written as ``fNAME_KK_V`` (obstacle) and ``cNAME_KK_V``
+    (the same window of the untouched frame); ``index.json`` and ``stats.json`` beside them.
+
+    Frame i draws from a generator seeded (seed, i): the same frames give the same set.
+
+    Args:
+        frames: (name, image (H, W, 3) uint8, rail mask (H, W) {0, 1}) triples.
+        out_dir: output folder.
+        bank: the `ObstacleBank` pasted from.
+        seed: the one seed.
+        variants: pastes per crop box.
+        crop_scale: (low, high) zoom of the seed's crop side per paste; (1, 1) is the seed's rule.
+        out: crop side, px.
+        min_obstacle_px: a positive needs at least this many in-rail obstacle pixels ...
+        min_rail_fraction: ... and at least this fraction of the crop's rail pixels.
+        attempts: pasting tries per paste.
+        config: PasteConfig.
+        progress: called with (frames done, frames total) when `frames` has a length.
+
+    Returns:
+        FishyStats (``frames``: frames read; frames whose mask shows no track give no crop).
+    """
+    from core.data.crops import crop_boxes_from_mask, main_track_profile
+
+    if variants < 1:
+        raise ValueError(f"variants must be >= 1, got {variants}")
+    job = _FishyJob(
+        seed,
+        (0, 0),
+        out,
+        1,
+        attempts,
+        min_obstacle_px,
+        min_rail_fraction,
+        config,
+        crop_scale=tuple(crop_scale),
+    )
+    writer = _FishyWriter(Path(out_dir), min_obstacle_px, min_rail_fraction)
+    total = len(frames) if hasattr(frames, "__len__") else 0
+    n_frames = 0
+    for i, (name, image, rail_mask) in enumerate(frames):
+        n_frames += 1
+        rng = np.random.default_rng([seed, i])
+        height, width = rail_mask.shape
+        profile = main_track_profile(rail_mask)
+        points = np.stack([profile.centres, profile.rows.astype(np.float64)], axis=1)
+        for k, seed_box in enumerate(crop_boxes_from_mask(rail_mask)):
+            for v in range(variants):
+                box = seed_box
+                if job.crop_scale != (1.0, 1.0):
+                    low, high = np.log(job.crop_scale)
+                    factor = float(np.exp(rng.uniform(low, high)))
+                    zoomed = scaled_box(box, factor, (width, height))
+                    if zoomed is not None:
+                        box = zoomed
+                if not len(_foot_candidates(box, points, profile.widths)):
+                    continue
+                clean = cut_crop(image, box, out)
+                crop_mask = (cut_crop(rail_mask, box, out, nearest=True) > 0).astype(np.uint8)
+                paste = _CropPaste(box, points, profile.widths, (width, height), job)
+                hit, rejected = paste.into(clean, crop_mask, bank, rng)
+                writer.stats.rejected += rejected
+                if hit is None:
+                    continue
+                pasted, inside, record = hit
+                where = {"frame": name, "crop": k, "variant": v, "crop_box": list(box.box)}
+                writer.write_pair(
+                    f"{name}_{k:02d}_{v}",
+                    pasted.image,
+                    clean,
+                    crop_mask,
+                    pasted.label,
+                    inside,
+                    where | record,
+                )
+        if progress is not None and total:
+            progress(n_frames, total)
+    writer.stats.frames = n_frames
+    return writer.finish(
+        {
+            "kind": "fishy",
+            "source": "frames",
+            "seed": int(seed),
+            "out": out,
+            "variants": variants,
+            "crop_scale": list(crop_scale),
         }
     )
 

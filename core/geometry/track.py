@@ -28,6 +28,12 @@ STANDARD_GAUGE_M = 1.435
 # Points nearer than this (along the optical axis) are dropped before projecting: they lie far
 # below the bottom of any frame and their projections are numerically wild.
 NEAR_CLIP_M = 0.5
+# `rail_mask` fills a grid this many times finer (odd, so output pixel centres are fine ones).
+SUPERSAMPLE = 3
+# Distorted quad edges are drawn straight while they bow less than BOW_PX off straight (frame
+# px); longer ones are cut into pieces of STEP_PX.
+BOW_PX = 0.1
+STEP_PX = 8.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -286,8 +292,13 @@ def rail_mask(
     """Rasterise the rail mask of tracks seen by a camera (seed convention, see module docstring).
 
     Each track's band |d| <= gauge/2 + rail head is cut into quads between consecutive centre-line
-    samples; the quads are projected and filled (pixel centres inside, 1/16 px vertex precision).
-    Nothing occludes the band here; `core.world.render` removes pixels hidden by objects.
+    samples. The quads are clipped in camera space to what the frame can see (`_view_planes`:
+    the near plane, the frame edges and, with barrel distortion, the radius up to which the
+    distortion is monotonic; beyond it the polynomial folds far-off points back into the frame),
+    projected with distortion (long edges subdivided so they follow its curvature) and filled one
+    by one (pixel centres inside, 1/16 px vertex precision; `cv2.fillPoly` on several polygons at
+    once would XOR their overlaps away). Nothing occludes the band here; `core.world.render`
+    removes pixels hidden by objects.
 
     Args:
         camera: the camera (its width/height define the frame).
@@ -303,26 +314,166 @@ def rail_mask(
     height, width = (camera.height, camera.width) if shape is None else shape
     if height < 1 or width < 1:
         raise ValueError(f"shape must be positive, got {shape}")
-    mask = np.zeros((height, width), np.uint8)
+    if not tracks:
+        return np.zeros((height, width), np.uint8)
+    # cv2 also fills pixels its edges only touch, so a sub-pixel far track would come out a
+    # pixel wide. Filling a 3x finer grid and keeping the sample at each output pixel's centre
+    # turns that into a pixel-centre test (as the renderer's) with 1/6 px slack.
+    fine = np.zeros((SUPERSAMPLE * height, SUPERSAMPLE * width), np.uint8)
+    planes = _view_planes(camera)
+    rotation, centre = camera.rotation, camera.centre_world
     scale = np.array([width / camera.width, height / camera.height])
-    quads: list[np.ndarray] = []
+    step_px = STEP_PX if (camera.k1 or camera.k2) else np.inf
+
+    def to_pixels(points_cam: np.ndarray) -> np.ndarray:
+        """(..., 3) camera points in view -> (..., 2) int32 fine px << 4."""
+        x, y = camera.distort(
+            points_cam[..., 0] / points_cam[..., 2], points_cam[..., 1] / points_cam[..., 2]
+        )
+        cx, cy = camera.principal_point
+        uv = np.stack([camera.fx * x + cx, camera.fy * y + cy], axis=-1)
+        # Output pixel centres sit at frame coordinates (i + 0.5) / scale - 0.5; output pixel i is
+        # fine pixel SUPERSAMPLE * i + SUPERSAMPLE // 2.
+        out = (uv + 0.5) * scale - 0.5
+        return np.round((SUPERSAMPLE * out + SUPERSAMPLE // 2) * 16).astype(np.int32)
+
     for track in tracks:
         half = track.outer_edge_offset_m
         left, right = track.offset_line(-half), track.offset_line(half)
-        uv_l, depth_l = camera.project(_to_ground(left))
-        uv_r, depth_r = camera.project(_to_ground(right))
-        ok = (depth_l > NEAR_CLIP_M) & (depth_r > NEAR_CLIP_M)
-        ok_pair = ok[1:] & ok[:-1]
-        # Scale so output pixel centres sit at frame coordinates (i + 0.5) / scale - 0.5.
-        uv_l = (uv_l + 0.5) * scale - 0.5
-        uv_r = (uv_r + 0.5) * scale - 0.5
-        corners = np.stack([uv_l[:-1], uv_l[1:], uv_r[1:], uv_r[:-1]], axis=1)[ok_pair]
-        limit = 4.0 * max(width, height)
-        corners = np.clip(corners, -limit, limit)
-        quads.extend(np.round(corners * 16).astype(np.int32))
-    if quads:
-        cv2.fillPoly(mask, quads, 1, lineType=cv2.LINE_8, shift=4)
-    return mask
+        corners = np.stack([left[:-1], left[1:], right[1:], right[:-1]], axis=1)  # (Q, 4, 2)
+        ground = np.concatenate([corners, np.zeros(corners.shape[:2] + (1,))], axis=2)
+        cam = (ground - centre) @ rotation.T  # (Q, 4, 3)
+        side = cam @ planes[:, :3].T + planes[:, 3]  # (Q, 4, P)
+        culled = (side < 0).all(axis=1).any(axis=1)  # every corner outside one plane
+        # Quads wholly in view with short edges go straight to the filler; the rest are clipped.
+        simple = (side >= 0).all(axis=(1, 2)) & ~_bent_edges(cam, camera, BOW_PX)
+        for quad in to_pixels(cam[simple]):
+            cv2.fillConvexPoly(fine, quad, 1, lineType=cv2.LINE_8, shift=4)
+        for quad in cam[~culled & ~simple]:
+            polygon = _clip_polygon(quad, planes)
+            if len(polygon) < 3:
+                continue
+            polygon = _subdivide(polygon, camera, step_px)
+            cv2.fillPoly(fine, [to_pixels(polygon)], 1, lineType=cv2.LINE_8, shift=4)
+    middle = SUPERSAMPLE // 2
+    return np.ascontiguousarray(fine[middle::SUPERSAMPLE, middle::SUPERSAMPLE])
+
+
+def _monotonic_radius(k1: float, k2: float) -> float:
+    """Largest undistorted radius up to which r (1 + k1 r^2 + k2 r^4) still grows (inf: always)."""
+    # d/dr = 1 + 3 k1 s + 5 k2 s^2 with s = r^2; its smallest positive root ends the good range.
+    if k2 == 0.0:
+        return math.sqrt(-1.0 / (3.0 * k1)) if k1 < 0 else math.inf
+    roots = np.roots([5.0 * k2, 3.0 * k1, 1.0])
+    positive = [r.real for r in roots if abs(r.imag) < 1e-12 and r.real > 0]
+    return math.sqrt(min(positive)) if positive else math.inf
+
+
+def _view_planes(camera: Camera, margin_px: float = 2.0, num_sides: int = 32) -> np.ndarray:
+    """(P, 4) half-spaces a x + b y + c z + d >= 0 in camera coordinates that hold the view.
+
+    The near plane z >= NEAR_CLIP_M, the box of the undistorted frame (grown by `margin_px`, so
+    clipped edges fall outside the frame), and, where the distortion stops being monotonic, a
+    `num_sides`-gon inscribed in that radius.
+    """
+    cx, cy = camera.principal_point
+    n = 64
+    us = np.linspace(-0.5 - margin_px, camera.width - 0.5 + margin_px, n)
+    vs = np.linspace(-0.5 - margin_px, camera.height - 0.5 + margin_px, n)
+    u = np.concatenate([us, np.full(n, us[-1]), us[::-1], np.full(n, us[0])])
+    v = np.concatenate([np.full(n, vs[0]), vs, np.full(n, vs[-1]), vs[::-1]])
+    xd, yd = (u - cx) / camera.fx, (v - cy) / camera.fy
+    limit = 0.99 * _monotonic_radius(camera.k1, camera.k2)
+    x, y = camera.undistort(xd, yd)
+    back_x, back_y = camera.distort(x, y)
+    # Border pixels beyond the largest distorted radius have no ray: bound them by the limit.
+    bad = (np.abs(back_x - xd) + np.abs(back_y - yd) > 1e-6) | (np.hypot(x, y) > limit)
+    if bad.any() and math.isfinite(limit):
+        radius = np.hypot(xd[bad], yd[bad])
+        x[bad], y[bad] = xd[bad] / radius * limit, yd[bad] / radius * limit
+    x0, x1, y0, y1 = x.min(), x.max(), y.min(), y.max()
+    planes = [
+        (0.0, 0.0, 1.0, -NEAR_CLIP_M),
+        (1.0, 0.0, -x0, 0.0),
+        (-1.0, 0.0, x1, 0.0),
+        (0.0, 1.0, -y0, 0.0),
+        (0.0, -1.0, y1, 0.0),
+    ]
+    if math.isfinite(limit):
+        apothem = limit * math.cos(math.pi / num_sides)
+        for angle in np.arange(num_sides) * 2.0 * math.pi / num_sides:
+            planes.append((-math.cos(angle), -math.sin(angle), apothem, 0.0))
+    return np.array(planes)
+
+
+def _bent_edges(quads_cam: np.ndarray, camera: Camera, tolerance_px: float) -> np.ndarray:
+    """(Q,) bool: quads (Q, 4, 3) whose distorted edges bow more than `tolerance_px` off straight.
+
+    The test point is the projection of each edge's midpoint in space (it lies on the edge's
+    image, not necessarily at its middle); its distance from the chord bounds the error of a
+    straight edge. Quads with a corner behind the camera count as bent.
+    """
+    if camera.k1 == 0.0 and camera.k2 == 0.0:
+        return np.zeros(len(quads_cam), bool)
+    focal = np.array([camera.fx, camera.fy])
+
+    def image(points: np.ndarray) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(points[..., 2] > 0, points[..., 2], np.nan)
+            x, y = camera.distort(points[..., 0] / z, points[..., 1] / z)
+        return np.stack([x, y], axis=-1) * focal
+
+    ends = image(quads_cam)  # (Q, 4, 2)
+    mids = image(0.5 * (quads_cam + np.roll(quads_cam, -1, axis=1)))
+    chord = np.roll(ends, -1, axis=1) - ends
+    offset = mids - ends
+    cross = np.abs(chord[..., 0] * offset[..., 1] - chord[..., 1] * offset[..., 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bow = cross / np.linalg.norm(chord, axis=-1)
+    bow = np.where(np.linalg.norm(chord, axis=-1) > 1e-9, bow, 0.0)
+    # NaN (a corner behind the camera) compares False, so such quads count as bent.
+    return ~(bow <= tolerance_px).all(axis=1)
+
+
+def _clip_polygon(polygon: np.ndarray, planes: np.ndarray) -> np.ndarray:
+    """Sutherland-Hodgman: the part of a convex (K, 3) polygon inside every half-space."""
+    for plane in planes:
+        if len(polygon) == 0:
+            break
+        side = polygon @ plane[:3] + plane[3]
+        keep = side >= 0
+        if keep.all():
+            continue
+        out = []
+        for i in range(len(polygon)):
+            j = (i + 1) % len(polygon)
+            if keep[i]:
+                out.append(polygon[i])
+            if keep[i] != keep[j]:
+                t = side[i] / (side[i] - side[j])
+                out.append(polygon[i] + t * (polygon[j] - polygon[i]))
+        polygon = np.array(out) if out else np.zeros((0, 3))
+    return polygon
+
+
+def _subdivide(polygon: np.ndarray, camera: Camera, step_px: float) -> np.ndarray:
+    """Insert points along edges of a (K, 3) camera-space polygon so no piece exceeds `step_px`.
+
+    Interpolating in camera space keeps the new points on the edge (a straight line in space);
+    their spacing in the image is uneven, which does not matter here.
+    """
+    if not math.isfinite(step_px):
+        return polygon
+    xy = polygon[:, :2] / polygon[:, 2:3] * np.array([camera.fx, camera.fy])
+    nxt = np.roll(polygon, -1, axis=0)
+    pieces = np.maximum(1, np.ceil(np.linalg.norm(xy - np.roll(xy, -1, axis=0), axis=1) / step_px))
+    # Points evenly spaced in the image along a projected segment are not evenly spaced in space,
+    # but any spacing will do: the points stay on the edge.
+    out = [
+        polygon[i] + np.linspace(0.0, 1.0, int(k), endpoint=False)[:, None] * (nxt[i] - polygon[i])
+        for i, k in enumerate(pieces)
+    ]
+    return np.concatenate(out, axis=0)
 
 
 def project_rail_pair(

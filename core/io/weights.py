@@ -53,28 +53,58 @@ def card_path(weights_path: str | os.PathLike) -> Path:
     return Path(weights_path).with_suffix(".json")
 
 
-def list_weights() -> list[str]:
-    """Names of the shipped weights (a ``.safetensors`` with its card in ``weights_recipes/``)."""
-    if not WEIGHTS_DIR.is_dir():
+def user_weights_dir() -> Path:
+    """Where weights a user makes (`core adapt`, the app's Train page) live, beside the shipped.
+
+    ``RAILSIGHT_USER_WEIGHTS`` when set, else ``runs/weights`` in the repository. Names there are
+    found by `resolve_weights` like shipped ones; a shipped name always wins.
+    """
+    default = WEIGHTS_DIR.parent / "runs" / "weights"
+    return Path(os.environ.get("RAILSIGHT_USER_WEIGHTS", default)).resolve()
+
+
+def _names_in(folder: Path) -> list[str]:
+    if not folder.is_dir():
         return []
-    return sorted(p.stem for p in WEIGHTS_DIR.glob(f"*{SUFFIX}") if card_path(p).is_file())
+    return sorted(p.stem for p in folder.glob(f"*{SUFFIX}") if card_path(p).is_file())
+
+
+def list_weights(*, include_user: bool = True) -> list[str]:
+    """Names of the weights with a card: shipped (``weights_recipes/``), then the user's.
+
+    Args:
+        include_user: also list `user_weights_dir` (names that shadow a shipped one are left
+            out: the shipped file is what that name loads).
+    """
+    shipped = _names_in(WEIGHTS_DIR)
+    if not include_user:
+        return shipped
+    return shipped + [n for n in _names_in(user_weights_dir()) if n not in set(shipped)]
+
+
+def is_shipped(name: str) -> bool:
+    """True when `name` is one of the weights in ``weights_recipes/``."""
+    return name in _names_in(WEIGHTS_DIR)
 
 
 def resolve_weights(name_or_path: str | os.PathLike) -> Path:
-    """Turn a shipped name ("local_rf21") or a path to a ``.safetensors`` file into a path.
+    """Turn a weights name ("local_rf21", or a user's) or a ``.safetensors`` path into a path.
+
+    A name is looked up in ``weights_recipes/`` first, then in `user_weights_dir`.
 
     Raises:
-        FileNotFoundError: no such shipped name or file (the message lists the shipped names).
+        FileNotFoundError: no such name or file (the message lists the known names).
         WeightsError: a path that is not a ``.safetensors`` file.
     """
     text = os.fspath(name_or_path)
     is_name = os.sep not in text and "/" not in text and not text.endswith(SUFFIX)
     if is_name:
-        path = WEIGHTS_DIR / f"{text}{SUFFIX}"
-        if not path.is_file():
-            shipped = ", ".join(list_weights()) or "none"
-            raise FileNotFoundError(f"no shipped weights named {text!r}; shipped: {shipped}")
-        return path
+        for folder in (WEIGHTS_DIR, user_weights_dir()):
+            path = folder / f"{text}{SUFFIX}"
+            if path.is_file():
+                return path
+        known = ", ".join(list_weights()) or "none"
+        raise FileNotFoundError(f"no weights named {text!r}; known: {known}")
     path = Path(text)
     if path.suffix != SUFFIX:
         raise WeightsError(

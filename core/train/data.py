@@ -271,7 +271,7 @@ def prepare_patch_pools(
     counts = {name: sources.count(name) for name in sorted(set(sources))}
     if counts:
         description["negative_sources"] = counts
-    return PatchPools(
+    pools = PatchPools(
         images=images,
         masks=masks,
         negatives=negatives,
@@ -279,6 +279,45 @@ def prepare_patch_pools(
         negative_sources=sources,
         object_images=object_images,
         object_masks=object_masks,
+    )
+    if config.objects_folder:
+        pools = with_folder_objects(pools, Path(config.objects_folder), config.crop_size)
+    return pools
+
+
+def with_folder_objects(pools: PatchPools, folder: Path, size: int) -> PatchPools:
+    """`pools` plus a FishyRails folder's crops (``data.objects_folder``, e.g. a line's own).
+
+    Its obstacle crops join the object crops (the obstacle "not railway" everywhere, as for the
+    world's pasted obstacles) and its clean crops join the positives.
+
+    Raises:
+        ValueError: the folder holds no obstacle crop or no clean crop.
+    """
+    line_images, line_masks = _read_folder_crops(folder, size, whole_obstacles=True)
+    clean_images, clean_masks = _read_folder_crops(folder, size, clean_only=True)
+    description = {
+        **pools.description,
+        "folder_objects": (
+            f"{len(line_images)} crops with a pasted obstacle and {len(clean_images)} clean "
+            f"crops from {folder}"
+        ),
+    }
+    object_images = (
+        np.concatenate([pools.object_images, line_images])
+        if len(pools.object_images)
+        else line_images
+    )
+    object_masks = (
+        np.concatenate([pools.object_masks, line_masks]) if len(pools.object_masks) else line_masks
+    )
+    return replace(
+        pools,
+        images=np.concatenate([pools.images, clean_images]),
+        masks=np.concatenate([pools.masks, clean_masks]),
+        object_images=object_images,
+        object_masks=object_masks,
+        description=description,
     )
 
 

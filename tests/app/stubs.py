@@ -23,8 +23,13 @@ STUB_RECEPTIVE_FIELDS = (13, 21)
 
 
 def _stub_card(receptive_field: int) -> dict:
+    from core.config import load_recipe, to_dict
+
+    recipe = ROOT / "weights_recipes" / f"local_rf{receptive_field}.toml"
     return {
         "model": f"patchclass_k{receptive_field}",
+        # The real recipe, so `core adapt` can fine-tune a stub as it would the shipped weights.
+        "resolved_config": to_dict(load_recipe(recipe)),
         "description": f"Untrained stub, K_p = {receptive_field} (tests only).",
         "localise": {"density_kernel": 11, "threshold": 0.5},
         "metrics": {"fishy_val": {"seed": 900000, "auroc": 0.5, "f1_best": 0.4}},
@@ -190,3 +195,24 @@ def png_bytes(array: np.ndarray, format: str = "PNG") -> bytes:
     buffer = io.BytesIO()
     Image.fromarray(array).save(buffer, format=format)
     return buffer.getvalue()
+
+
+def write_line_frames(folder: Path, count: int = 6, size: tuple[int, int] = (480, 270)) -> Path:
+    """Obstacle-free "frames of a line": a straight track narrowing to a horizon, exact masks."""
+    from core.io.images import write_png
+
+    width, height = size
+    horizon = int(0.4 * height)
+    for index in range(count):
+        rng = np.random.default_rng(index)
+        image = rng.integers(60, 120, (height, width, 3), dtype=np.uint8)
+        mask = np.zeros((height, width), np.uint8)
+        for y in range(horizon, height):
+            half = 4 + (y - horizon) / (height - horizon) * 0.25 * width
+            left, right = int(width / 2 - half), int(width / 2 + half)
+            mask[y, left:right] = 1
+            image[y, left:right] = (150, 140, 130)
+            image[y, left : left + 3] = image[y, right - 3 : right] = 220
+        write_png(folder / f"frame{index:02d}.png", image)
+        write_png(folder / f"frame{index:02d}_mask.png", mask)
+    return folder

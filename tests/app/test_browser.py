@@ -14,35 +14,21 @@ otherwise (tests/app/stub_server.py), so the test does not wait for training.
 from __future__ import annotations
 
 import os
-import socket
-import subprocess
-import sys
 import tempfile
 import time
-import urllib.request
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pytest
-from stubs import ROOT, png_bytes
+from browser import CHROMIUM, open_tab, serve_app, settle
+from stubs import png_bytes
 
-CHROMIUM = Path("/usr/bin/chromium")
 SCREENSHOTS = Path(
     os.environ.get("RAILSIGHT_SCREENSHOTS")
     or Path(tempfile.gettempdir()) / "railsight-screenshots"
 )
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
-IDLE = "[data-testid='stApp'][data-test-script-state='notRunning']"
-CONNECTED = "[data-testid='stApp'][data-test-connection-state='CONNECTED']"
 
 pytestmark = [
     pytest.mark.browser,
@@ -50,100 +36,19 @@ pytestmark = [
 ]
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def _has_shipped_weights() -> bool:
-    from core.io.weights import list_weights
-
-    return {"local_rf21", "railmask"} <= set(list_weights())
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    port = _free_port()
     work = tmp_path_factory.mktemp("browser")
     data_root = work / "data"
     data_root.mkdir()
-    streamlit_args = [
-        "run",
-        "app.py",
-        "--server.headless",
-        "true",
-        "--server.address",
-        "127.0.0.1",
-        "--server.port",
-        str(port),
-        "--browser.gatherUsageStats",
-        "false",
-        # Other work may edit sources during the run; a reload mid-test would reset the session.
-        "--server.fileWatcherType",
-        "none",
-        "--client.toolbarMode",
-        "minimal",  # no developer "Deploy" menu in the screenshots
-    ]
-    if _has_shipped_weights():
-        command = [sys.executable, "-m", "streamlit", *streamlit_args]
-    else:
-        from stubs import write_stub_weights
-
-        weights = write_stub_weights(work / "weights")
-        stub = str(ROOT / "tests" / "app" / "stub_server.py")
-        command = [sys.executable, stub, str(weights), "--", *streamlit_args]
-    env = {
-        **os.environ,
-        "RAILSIGHT_DATA_ROOT": str(data_root),
-        "RAILSIGHT_RUNS_DIR": str(work / "runs"),
-        "OMP_NUM_THREADS": "2",
-    }
-    log = open(work / "server.log", "wb")
-    process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            with urllib.request.urlopen(f"{url}/_stcore/health", timeout=2) as response:
-                if response.read() == b"ok":
-                    break
-        except OSError:
-            pass
-        if process.poll() is not None or time.monotonic() > deadline:
-            process.kill()
-            pytest.fail((work / "server.log").read_text(errors="replace")[-3000:])
-        time.sleep(0.3)
-    yield url
-    process.terminate()
-    try:
-        process.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        process.kill()
-    log.close()
+    with serve_app(work, data_root) as url:
+        yield url
 
 
 @pytest.fixture(scope="module")
 def page(server: str):
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        context = browser.new_context(viewport={"width": 1400, "height": 1000})
-        tab = context.new_page()
-        tab.set_default_timeout(90_000)
+    with open_tab() as tab:
         yield tab
-        context.close()
-        browser.close()
-
-
-def _settle(page, pause_s: float = 0.4) -> None:
-    """Wait until the app is connected and no script (or fragment) is running."""
-    time.sleep(pause_s)  # let a just-triggered rerun start before waiting for it to end
-    page.wait_for_selector(CONNECTED)
-    page.wait_for_selector(IDLE)
-    time.sleep(0.2)
-    page.wait_for_selector(IDLE)
 
 
 def _screenshot(page, name: str) -> None:
@@ -153,7 +58,7 @@ def _screenshot(page, name: str) -> None:
         "() => document.querySelector('[data-testid=\"stMain\"]')?.scrollHeight || 1000"
     )
     page.set_viewport_size({"width": 1400, "height": int(min(max(height, 1000), 6000))})
-    _settle(page, 0.5)
+    settle(page, 0.5)
     page.screenshot(path=str(SCREENSHOTS / f"{name}.png"))
     page.set_viewport_size({"width": 1400, "height": 1000})
 
@@ -218,32 +123,32 @@ def _user_journey(demo_frame, page, server, tmp_path):
     mask_png = tmp_path / "frame_mask.png"
     mask_png.write_bytes(png_bytes(mask * 255))
 
-    _settle(page)
+    settle(page)
     assert page.get_by_text("Detect obstacles on the track").is_visible()
 
     mark("upload")
     # Upload a full-HD JPEG and its rail mask.
-    page.get_by_text("Upload", exact=True).click()
-    _settle(page)
+    page.get_by_role("radiogroup", name="Image").get_by_text("Upload", exact=True).click()
+    settle(page)
     page.locator("input[type='file']").first.set_input_files(str(jpeg))
-    _settle(page)
+    settle(page)
     page.get_by_text("Upload a mask", exact=True).click()
-    _settle(page)
+    settle(page)
     page.locator("input[type='file']").nth(1).set_input_files(str(mask_png))
-    _settle(page, 1.0)
+    settle(page, 1.0)
     page.wait_for_selector(".st-key-detection_overlay img")
     assert page.locator("[data-testid='stException']").count() == 0
 
     mark("draw")
     # Draw a correction: an erase stroke across the near track, then apply it.
     page.get_by_text("Brush: erase", exact=True).click()
-    _settle(page)
+    settle(page)
     canvas = page.locator("canvas.upper-canvas").first
     canvas.scroll_into_view_if_needed()
-    _settle(page)
+    settle(page)
     for _attempt in range(2):  # a stroke drawn before the canvas finished loading is lost
         _erase_stroke(page, canvas.bounding_box())
-        _settle(page, 1.0)
+        settle(page, 1.0)
         pending = page.get_by_text("Strokes drawn, not applied yet")
         try:
             pending.wait_for(timeout=10_000)
@@ -252,11 +157,11 @@ def _user_journey(demo_frame, page, server, tmp_path):
             continue
     assert pending.is_visible()
     page.get_by_role("button", name="Apply correction").click()
-    _settle(page, 1.0)
+    settle(page, 1.0)
     assert page.locator("[data-testid='stException']").count() == 0
     # Wait for the outcome, not a fixed time: the busy CI machine may start the rerun late.
     expect(page.get_by_role("button", name="Undo last correction")).to_be_enabled(timeout=60_000)
-    _settle(page)
+    settle(page)
     # The committed mask lost rail where the stroke went (near rows), and only there.
     with page.expect_download() as download:
         page.get_by_role("button", name="Download mask PNG").click()
@@ -279,7 +184,7 @@ def _user_journey(demo_frame, page, server, tmp_path):
     expect(page.locator(".st-key-detection_overlay img").first).not_to_have_attribute(
         "src", before, timeout=60_000
     )
-    _settle(page)
+    settle(page)
     after = _overlay_src(page)
     assert after != before
     assert "theta=0.0" in page.url or "theta=0" in page.url  # the setting went into the link
@@ -293,11 +198,11 @@ def _user_journey(demo_frame, page, server, tmp_path):
     mark("teach")
     # Teach: click a pixel on the image and see the receptive-field squares move.
     page.get_by_role("link", name="Teach the method").click()
-    _settle(page, 1.0)
+    settle(page, 1.0)
     page.wait_for_selector("iframe[title*='streamlit_image_coordinates']")
     clicker = page.locator("iframe[title*='streamlit_image_coordinates']").first
     clicker.scroll_into_view_if_needed()
-    _settle(page)
+    settle(page)
     where = page.get_by_text("Click anywhere on the image to move it")
     before_click = where.inner_text()
     frame_box = clicker.bounding_box()
@@ -305,34 +210,34 @@ def _user_journey(demo_frame, page, server, tmp_path):
         frame_box["x"] + frame_box["width"] * 0.5, frame_box["y"] + frame_box["height"] * 0.8
     )
     expect(where).not_to_have_text(before_click, timeout=60_000)
-    _settle(page)
+    settle(page)
     assert page.locator("[data-testid='stException']").count() == 0
     _screenshot(page, "teach")
 
     mark("evaluate page")
     # Evaluate: run a small evaluation in the background process and see the results.
     page.get_by_role("link", name="Evaluate").click()
-    _settle(page, 1.0)
+    settle(page, 1.0)
     mark("generate")
     # Generate a small FishyRails-style set from the world (a background `core data fishy`).
     page.get_by_text("Generate a dataset from the embedded world").click()
-    _settle(page)
+    settle(page)
     count = page.get_by_label("Obstacle crops")
     count.fill("4")
     count.press("Enter")
-    _settle(page)
+    settle(page)
     page.get_by_role("button", name="Generate", exact=True).click()
     field = page.get_by_label("Dataset folder", exact=False)
     page.wait_for_function(
         "() => [...document.querySelectorAll('input')].some(i => i.value === 'world-fishy-0-4')",
         timeout=120_000,
     )
-    _settle(page, 1.0)
+    settle(page, 1.0)
     assert field.input_value() == "world-fishy-0-4"
     mark("evaluate")
     page.get_by_role("button", name="Evaluate").click()
     page.get_by_text("Results:", exact=False).wait_for(timeout=120_000)
-    _settle(page, 1.0)
+    settle(page, 1.0)
     assert page.locator("[data-testid='stException']").count() == 0
     _screenshot(page, "evaluate")
     mark("done")

@@ -145,3 +145,178 @@ def test_mask_history_undo_order_and_depth():
     assert history.pop().tolist() == masks[2].tolist()
     assert history.pop().tolist() == masks[1].tolist()
     assert history.pop() is None
+
+
+# ---------------------------------------------------------------------------------------------
+# Label page additions: redo, inks on two layers, shapes from points, canvas objects
+
+
+def test_mask_history_undo_redo_and_new_edit_drops_redo():
+    from core.mask_edit import MaskHistory
+
+    history = MaskHistory()
+    empty, one, two = (np.full((2, 3), v, np.uint8) for v in (0, 1, 0))
+    two[0, 0] = 1
+    history.push(empty)  # state was `empty`, now `one`
+    history.push(one)  # now `two`
+    assert not history.can_redo
+    assert history.undo(two).tolist() == one.tolist()
+    assert history.undo(one).tolist() == empty.tolist()
+    assert history.undo(empty) is None
+    assert history.can_redo
+    assert history.redo(empty).tolist() == one.tolist()
+    assert history.redo(one).tolist() == two.tolist()
+    assert history.redo(two) is None
+    history.undo(two)
+    history.push(one)  # a new edit after an undo: the undone future is gone
+    assert not history.can_redo
+
+
+def test_mask_history_keeps_stacks_of_layers():
+    from core.mask_edit import MaskHistory
+
+    history = MaskHistory()
+    layers = np.zeros((2, 3, 4), np.uint8)
+    layers[1, 2, 3] = 1
+    history.push(layers)
+    assert history.undo(np.zeros_like(layers)).tolist() == layers.tolist()
+
+
+def test_every_label_ink_over_any_other_classifies_as_the_top_one():
+    import itertools
+
+    from core.mask_edit import LABEL_INKS, STROKE_OPACITY, classify_inks
+
+    # Source-over compositing of two 0.6-opacity strokes: colour = 0.714 top + 0.286 bottom.
+    alpha = STROKE_OPACITY + (1 - STROKE_OPACITY) * STROKE_OPACITY
+    weight_top = STROKE_OPACITY / alpha
+    for (_i, bottom), (j, top) in itertools.permutations(enumerate(LABEL_INKS), 2):
+        blend = [
+            round(weight_top * t + (1 - weight_top) * b)
+            for t, b in zip(top.colour, bottom.colour, strict=True)
+        ]
+        raster = np.array([[[*blend, round(255 * alpha)]]], np.uint8)
+        assert classify_inks(raster)[0, 0] == j + 1, (bottom, top)
+
+
+def test_merge_canvas_layers_rail_and_obstacle_inks():
+    from core.mask_edit import (
+        OBSTACLE_COLOUR,
+        OBSTACLE_ERASE_COLOUR,
+        RIGHT_RAIL_COLOUR,
+        merge_canvas_layers,
+    )
+
+    layers = np.zeros((2, 6, 6), np.uint8)
+    layers[0, :, 4:] = 1  # rail in the two right columns
+    layers[1, 5, :] = 1  # obstacle in the bottom row
+    raster = _raster(6, 6)
+    _paint(raster, slice(0, 2), slice(0, 2), ADD_COLOUR)  # rail +4
+    _paint(raster, slice(0, 6), slice(5, 6), ERASE_COLOUR)  # rail -6 (column 5)
+    _paint(raster, slice(2, 4), slice(2, 4), OBSTACLE_COLOUR)  # obstacle +4
+    _paint(raster, slice(5, 6), slice(0, 3), OBSTACLE_ERASE_COLOUR)  # obstacle -3
+    _paint(raster, slice(3, 4), slice(0, 1), RIGHT_RAIL_COLOUR)  # a marker: changes nothing
+    merged = merge_canvas_layers(layers, raster)
+    rail = np.zeros((6, 6), np.uint8)
+    rail[:, 4] = 1
+    rail[0:2, 0:2] = 1
+    obstacle = np.zeros((6, 6), np.uint8)
+    obstacle[5, 3:] = 1
+    obstacle[2:4, 2:4] = 1
+    assert merged[0].tolist() == rail.tolist()
+    assert merged[1].tolist() == obstacle.tolist()
+    assert layers[0, 0, 0] == 0  # the input is not modified
+
+
+def test_painted_layers_ignores_markers():
+    from core.mask_edit import LEFT_RAIL_COLOUR, OBSTACLE_COLOUR, painted_layers
+
+    raster = _raster(4, 4)
+    assert painted_layers(None) == frozenset() and painted_layers(raster) == frozenset()
+    _paint(raster, slice(0, 1), slice(0, 1), LEFT_RAIL_COLOUR)
+    assert painted_layers(raster) == frozenset()
+    _paint(raster, slice(1, 2), slice(0, 1), OBSTACLE_COLOUR)
+    assert painted_layers(raster) == frozenset({1})
+
+
+def test_polygon_subtract_from_points():
+    mask = np.ones((6, 8), np.uint8)
+    # A rectangle covering pixel centres x 2..5, y 1..3 (skimage fills vertices inclusively).
+    cut = fill_polygon(mask, np.array([[2, 1], [5, 1], [5, 3], [2, 3]], float), 0)
+    expected = np.ones((6, 8), np.uint8)
+    expected[1:4, 2:6] = 0
+    assert cut.tolist() == expected.tolist()
+
+
+def test_fill_between_rails_straight_track():
+    from core.mask_edit import fill_between_rails, rails_polygon
+
+    # Clicked out of order; near (bottom) to far (top) after sorting by y.
+    left = np.array([[2, 0], [2, 9]], float)
+    right = np.array([[6, 9], [6, 4], [6, 0]], float)
+    assert rails_polygon(left, right).tolist() == [[2, 9], [2, 0], [6, 0], [6, 4], [6, 9]]
+    filled = fill_between_rails(np.zeros((10, 10), np.uint8), left, right)
+    expected = np.zeros((10, 10), np.uint8)
+    expected[:, 2:7] = 1
+    assert filled.tolist() == expected.tolist()
+    removed = fill_between_rails(filled, left, right, value=0)
+    assert not removed.any()
+
+
+def test_fill_between_rails_converging_track_is_a_trapezoid():
+    from core.mask_edit import fill_between_rails
+
+    left = np.array([[0, 8], [3, 0]], float)  # near left at x 0, far at x 3
+    right = np.array([[8, 8], [5, 0]], float)
+    filled = fill_between_rails(np.zeros((9, 9), np.uint8), left, right)
+    widths = filled.sum(axis=1)
+    assert widths[0] == 3 and widths[8] == 9  # far row x 3..5, near row x 0..8
+    assert (np.diff(widths) >= 0).all()
+
+
+def test_fill_between_rails_needs_two_points_per_rail():
+    from core.mask_edit import fill_between_rails
+
+    with pytest.raises(ValueError, match="at least 2 points along each rail.*1 on the left"):
+        fill_between_rails(
+            np.zeros((5, 5), np.uint8), np.array([[1, 1]]), np.array([[3, 1], [3, 4]])
+        )
+    with pytest.raises(ValueError, match="0 on the right"):
+        fill_between_rails(np.zeros((5, 5), np.uint8), np.array([[1, 1], [1, 3]]), np.zeros((0, 2)))
+
+
+def test_fill_box_exclusive_and_clipped():
+    from core.mask_edit import fill_box
+
+    box = fill_box(np.zeros((5, 6), np.uint8), (1, 2, 4, 3))
+    assert np.argwhere(box).tolist() == [[2, 1], [2, 2], [2, 3]]
+    clipped = fill_box(np.zeros((5, 6), np.uint8), (-3, 3, 99, 99))
+    assert clipped[3:].all() and not clipped[:3].any()
+    assert not fill_box(clipped, (0, 0, 6, 5), 0).any()
+
+
+def test_canvas_points_and_mapping_to_image():
+    from core.mask_edit import canvas_points, canvas_to_image, parse_css_colour
+
+    # As the canvas's point mode stores a click at (40, 30): origin left/centre, radius 3, stroke 2.
+    drawing = {
+        "objects": [
+            {
+                "type": "Circle",
+                "left": 36.0,
+                "top": 30.0,
+                "originX": "left",
+                "originY": "center",
+                "radius": 3,
+                "strokeWidth": 2,
+                "fill": "rgba(0, 230, 255, 0.6)",
+            },
+            {"type": "Path", "path": []},
+        ]
+    }
+    [(x, y, colour)] = canvas_points(drawing)
+    assert (x, y, colour) == (40.0, 30.0, (0, 230, 255))
+    fit = CanvasFit(scale_x=2.0, scale_y=2.0, offset_x=10.0)
+    assert canvas_to_image(np.array([[x, y]]), fit).tolist() == [[15.0, 15.0]]
+    assert parse_css_colour("#ff8000") == (255, 128, 0) and parse_css_colour("blue") is None
+    assert canvas_points(None) == []

@@ -92,7 +92,7 @@ def test_list_prints_every_corruption(capsys):
     [
         (["--corruptions", "none,sepia"], "unknown corruption"),
         (["--limit", "0"], "--limit must be >= 1"),
-        (["--weights", "no_such_weights"], "no shipped weights"),
+        (["--weights", "no_such_weights"], "no weights named"),
     ],
 )
 def test_bad_arguments_fail_cleanly(data_dir, capsys, extra, message):

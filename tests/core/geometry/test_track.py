@@ -86,3 +86,36 @@ def test_bad_tracks_raise():
         Track(np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 1.0]]))
     with pytest.raises(ValueError, match="length_m"):
         Segment.straight(0.0)
+
+
+def ray_cast_mask(camera: Camera, offsets_x: list[float], half: float, y_range=(-10.0, 200.0)):
+    """Pixel-centre truth for straight tracks along +Y at the given X offsets."""
+    v, u = np.mgrid[0 : camera.height, 0 : camera.width]
+    points, valid = camera.ground_points(u, v)
+    with np.errstate(invalid="ignore"):
+        near = (points[..., 1] >= y_range[0]) & (points[..., 1] <= y_range[1])
+        hits = [np.abs(points[..., 0] - x) <= half for x in offsets_x]
+    return valid & near & np.logical_or.reduce(hits)
+
+
+def test_rail_mask_with_barrel_distortion_does_not_fold_side_tracks_into_the_frame():
+    # A wide lens with strong barrel distortion: the polynomial folds points far off-axis back
+    # into the frame, so a track beside the train projected naively lands in the middle.
+    camera = Camera(width=480, height=270, fx=230.0, fy=230.0, k1=-0.12, height_m=2.0)
+    tracks = [
+        Track.from_segments([Segment.straight(210.0)], start_xy=(x, -10.0)) for x in (0.0, -4.0)
+    ]
+    mask = rail_mask(camera, tracks).astype(bool)
+    truth = ray_cast_mask(camera, [0.0, -4.0], tracks[0].outer_edge_offset_m)
+    iou = (mask & truth).sum() / (mask | truth).sum()
+    assert iou > 0.95
+    assert (mask & ~truth).sum() < 0.05 * truth.sum()
+
+
+def test_rail_mask_of_overlapping_tracks_is_their_union():
+    # Two copies of a track (a switch's shared start) must not cancel out.
+    one = rail_mask(level_camera(), [straight()])
+    two = rail_mask(level_camera(), [straight(), straight()])
+    np.testing.assert_array_equal(one, two)
+    curve = Track.from_segments([Segment.straight(10), Segment.arc(100, 30.0)])
+    assert rail_mask(level_camera(), [curve]).sum() > 0

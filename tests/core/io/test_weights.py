@@ -101,5 +101,23 @@ def test_unknown_shipped_name_lists_the_shipped(monkeypatch, tmp_path, saved):
     assert list_weights() == ["tiny"]
     assert resolve_weights("tiny") == path
     assert load_weights("tiny").card["name"] == "tiny"
-    with pytest.raises(FileNotFoundError, match="shipped: tiny"):
+    with pytest.raises(FileNotFoundError, match="known: tiny"):
         resolve_weights("nope")
+
+
+def test_user_weights_are_listed_and_found_after_the_shipped(monkeypatch, tmp_path, saved):
+    path, _ = saved
+    shipped, user = tmp_path / "shipped", tmp_path / "user"
+    shipped.mkdir()
+    user.mkdir()
+    for folder, name in ((shipped, "tiny"), (user, "tiny"), (user, "my_line")):
+        for suffix in (".safetensors", ".json"):
+            (folder / f"{name}{suffix}").write_bytes(path.with_suffix(suffix).read_bytes())
+    monkeypatch.setattr(weights, "WEIGHTS_DIR", shipped)
+    monkeypatch.setenv("RAILSIGHT_USER_WEIGHTS", str(user))
+    # The user's "tiny" is shadowed by the shipped one: the name loads the shipped file.
+    assert list_weights() == ["tiny", "my_line"]
+    assert list_weights(include_user=False) == ["tiny"]
+    assert resolve_weights("tiny") == shipped / "tiny.safetensors"
+    assert resolve_weights("my_line") == user / "my_line.safetensors"
+    assert weights.is_shipped("tiny") and not weights.is_shipped("my_line")

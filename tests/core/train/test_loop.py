@@ -106,3 +106,22 @@ def test_sequence_batches_and_epochs(striped_pools):
     assert result.steps == 4 and len(result.history) == 4
     with pytest.raises(ValueError, match="steps"):
         fit(step, batches, progress_bar=False)
+
+
+def test_read_progress_follows_a_growing_file(tmp_path):
+    from core.train.run import ProgressSink, read_progress
+
+    path = tmp_path / "progress.jsonl"
+    assert read_progress(path).phase == ""  # not written yet
+    sink = ProgressSink(path, quiet=True)
+    sink({"phase": "data", "message": "pasting obstacles"})
+    assert read_progress(path).message == "pasting obstacles"
+    assert read_progress(path).eta_s is None
+    sink({"phase": "train", "step": 10, "total": 40, "elapsed_s": 5.0, "loss": 0.7})
+    sink({"phase": "train", "step": 20, "total": 40, "elapsed_s": 10.0, "loss": 0.5})
+    with open(path, "a", encoding="utf-8") as fh:
+        fh.write('{"phase": "train", "st')  # a line being written right now
+    progress = read_progress(path)
+    assert (progress.step, progress.total, progress.fraction) == (20, 40, 0.5)
+    assert progress.eta_s == 10.0  # 0.5 s per step, 20 steps to go
+    assert progress.losses == ((10, 0.7), (20, 0.5))

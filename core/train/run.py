@@ -1,0 +1,414 @@
+"""Run a recipe: data -> fit -> weights + card (``python -m core train``, and `core.adapt`).
+
+The recipe says everything (see `core.config`). Generated data is cached under
+``.cache/railsight/``; the run folder holds ``metrics.jsonl`` and a checkpoint, so an interrupted
+run resumes where it stopped. A recipe with ``train.init_weights`` starts from those weights
+(fine-tuning, e.g. `core.adapt`) instead of a fresh initialisation.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+# validation(model) -> (card metrics, card localise {density_kernel, threshold} or None)
+Validation = Callable[[Any], tuple[dict[str, Any], dict[str, Any] | None]]
+
+
+@dataclass(frozen=True, slots=True)
+class TrainOptions:
+    """How a run behaves, apart from the recipe.
+
+    Attributes:
+        resume: continue from the run folder's checkpoint when its recipe matches.
+        progress_bar: show a tqdm bar on stderr.
+        evaluate: compute the card's validation metrics (and the default (K, θ)).
+    """
+
+    resume: bool = True
+    progress_bar: bool = True
+    evaluate: bool = True
+
+
+class ProgressSink:
+    """Echo phase messages to stderr and append every event to a JSON-lines file."""
+
+    def __init__(self, path: Path | None, quiet: bool) -> None:
+        self.path = path
+        self.quiet = quiet
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+
+    def __call__(self, event: dict[str, Any]) -> None:
+        if "message" in event and not self.quiet:
+            print(f"[{event.get('phase', 'train')}] {event['message']}", file=sys.stderr)
+        if self.path is not None:
+            with open(self.path, "a", encoding="utf-8") as fh:
+                fh.write(json.dumps({"phase": "train", **event}) + "\n")
+
+
+
+
+@dataclass(frozen=True)
+class RunProgress:
+    """Where a run stands, read back from its JSON-lines progress file (`read_progress`).
+
+    Attributes:
+        phase: the last event's phase ("frames", "data", "eval", "train", "done", ...).
+        message: the last phase message.
+        step: optimiser steps done; total: steps in all (0 before training starts).
+        elapsed_s: training time so far, s.
+        eta_s: remaining training time at the rate so far, s (None before the first line).
+        losses: (step, mean loss) of every training line, for the live chart.
+    """
+
+    phase: str = ""
+    message: str = ""
+    step: int = 0
+    total: int = 0
+    elapsed_s: float = 0.0
+    eta_s: float | None = None
+    losses: tuple[tuple[int, float], ...] = ()
+
+    @property
+    def fraction(self) -> float:
+        """Training progress in [0, 1]."""
+        return min(1.0, self.step / self.total) if self.total else 0.0
+
+
+def read_progress(path: Path) -> RunProgress:
+    """Parse a progress file written by `ProgressSink`; a missing or torn last line is skipped.
+
+    The file is appended to while it is read: a half-written last line is not an error.
+    """
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return RunProgress()
+    phase = message = ""
+    step = total = 0
+    elapsed = 0.0
+    losses: list[tuple[int, float]] = []
+    for line in lines:
+        try:
+            event = json.loads(line)
+        except ValueError:
+            continue
+        if not isinstance(event, dict):
+            continue
+        phase = str(event.get("phase", phase))
+        message = str(event.get("message", message))
+        if "step" in event and "total" in event:
+            step, total = int(event["step"]), int(event["total"])
+            elapsed = float(event.get("elapsed_s", elapsed))
+            if "loss" in event:
+                losses.append((step, float(event["loss"])))
+    eta = elapsed / step * (total - step) if step else None
+    return RunProgress(phase, message, step, total, elapsed, eta, tuple(losses))
+
+
+def train_recipe(
+    recipe,
+    out_path: Path,
+    *,
+    run_dir: Path,
+    sink,
+    options: TrainOptions = TrainOptions(),
+    recipe_reference: str = "",
+    overrides: tuple[str, ...] = (),
+    extra_card: dict[str, Any] | None = None,
+    validation: Validation | None = None,
+) -> dict[str, Any]:
+    """Train `recipe` and write weights + card to `out_path` (and ``.json`` beside it).
+
+    Args:
+        recipe: a resolved recipe (`core.config.load_recipe`).
+        out_path: the ``.safetensors`` file to write.
+        run_dir: run folder (metrics.jsonl, checkpoint).
+        sink: progress callback, called with event dicts (see `ProgressSink`).
+        options: resume / progress bar / validation.
+        recipe_reference: the recipe file as the card names it.
+        overrides: the ``key=value`` overrides applied to it, for the card.
+        extra_card: more card fields (e.g. `core.adapt`'s before/after table), read after
+            training (and after `validation`), so either may still fill it in.
+        validation: ``validation(model) -> (metrics, localise or None)`` replacing the recipe's
+            world validation of a PatchClass (e.g. `core.adapt`'s held-out frames of a line).
+
+    Returns:
+        The card written.
+    """
+    import torch
+
+    from core.config import to_dict
+    from core.io.weights import save_weights
+
+    torch.set_num_threads(recipe.train.threads)
+    began = time.perf_counter()
+    if recipe.recipe.kind == "patchclass":
+        model, card = train_patchclass(recipe, run_dir, sink, options, validation)
+    else:
+        model, card = train_railmask(recipe, run_dir, sink, options)
+    card = {
+        "name": out_path.stem,
+        "recipe": recipe_reference,
+        "resolved_config": to_dict(recipe),
+        "overrides": list(overrides),
+        "seed": recipe.recipe.seed,
+        "description": recipe.recipe.description,
+        **card,
+        **(extra_card or {}),
+        "total_time_s": round(time.perf_counter() - began, 1),
+    }
+    save_weights(model, card, out_path)
+    sink({"phase": "done", "message": f"wrote {out_path} and {out_path.with_suffix('.json').name}"})
+    return card
+
+
+def recipe_reference(path: Path) -> str:
+    """A recipe path as a card names it: relative to the repository when inside it."""
+    resolved = path.resolve()
+    return str(resolved.relative_to(REPO_ROOT)) if resolved.is_relative_to(REPO_ROOT) else str(path)
+
+
+def _build_model(recipe, seed: int):
+    import torch
+
+    from core.models import create_model
+
+    # Model initialisation is the one torch draw before `fit` seeds torch itself.
+    torch.manual_seed(seed)
+    model = create_model(recipe.model.name, **recipe.model.overrides)
+    if recipe.train.init_weights:
+        _load_init(model, recipe)
+    return model
+
+
+def _load_init(model, recipe) -> None:
+    """Start from ``train.init_weights`` (fine-tuning): same architecture, strict tensors.
+
+    Raises:
+        WeightsError: the weights are for another model or do not fit this one.
+    """
+    from core.io.weights import WeightsError, check_state_dict, load_card, read_state_dict
+    from core.io.weights import resolve_weights as resolve
+
+    path = resolve(recipe.train.init_weights)
+    card = load_card(path)
+    if card.get("model") != recipe.model.name:
+        raise WeightsError(
+            f"train.init_weights {recipe.train.init_weights!r} is a {card.get('model')!r}; "
+            f"this recipe trains a {recipe.model.name!r}"
+        )
+    state, _ = read_state_dict(path)
+    check_state_dict(model, state, str(path))
+    model.load_state_dict(state, strict=True)
+
+
+def _optimizer(model, train):
+    """The recipe's optimiser over all of the model's parameters (``[train]`` section)."""
+    from core.train.steps import make_optimizer
+
+    return make_optimizer(
+        model.parameters(),
+        train.optimizer,
+        lr=train.lr,
+        momentum=train.momentum,
+        weight_decay=train.weight_decay,
+    )
+
+
+def _fit(recipe, step, batches, run_dir: Path, sink, options: TrainOptions):
+    import hashlib
+
+    from core.config import to_dict
+    from core.train.loop import fit, make_schedule
+
+    train = recipe.train
+    schedule = make_schedule(
+        train.schedule,
+        train.steps,
+        milestones=train.milestones,
+        gamma=train.gamma,
+        warmup=train.warmup,
+    )
+    return fit(
+        step,
+        batches,
+        steps=train.steps,
+        schedule=schedule,
+        out_dir=run_dir,
+        seed=recipe.recipe.seed,
+        checkpoint_every=train.checkpoint_every,
+        resume=options.resume,
+        progress=lambda line: sink({"phase": "train", **line}),
+        log_every=train.log_every,
+        progress_bar=options.progress_bar,
+        run_key=hashlib.sha256(json.dumps(to_dict(recipe), sort_keys=True).encode()).hexdigest(),
+    )
+
+
+def train_patchclass(
+    recipe, run_dir: Path, sink, options: TrainOptions, validation: Validation | None = None
+) -> tuple[Any, dict[str, Any]]:
+    """Train a local (PatchClass) net; validate on a held-out FishyRails set for (K, θ)."""
+    from core.train.data import PatchBatches, prepare_patch_pools
+    from core.train.steps import PatchClassStep
+
+    train = recipe.train
+    pools = prepare_patch_pools(recipe.data, progress=sink)
+    model = _build_model(recipe, recipe.recipe.seed)
+    optimizer = _optimizer(model, train)
+    step = PatchClassStep(model, optimizer, precision=train.precision)
+    batches = PatchBatches(
+        pools, recipe.sampling, recipe.augment, train.batch_size, recipe.recipe.seed
+    )
+    result = _fit(recipe, step, batches, run_dir, sink, options)
+    card: dict[str, Any] = {
+        "data": {**pools.description, "sub_crop": recipe.sampling.sub_crop},
+        "train_time_s": round(result.train_time_s, 1),
+        "train_final": result.final_metrics,
+        "throughput": _throughput(
+            result, train.batch_size, recipe.sampling.sub_crop, step.precision
+        ),
+        "metrics": {},
+    }
+    if options.evaluate:
+        if validation is None:
+            metrics, localise = validate_local(model, recipe, run_dir, sink)
+        else:
+            metrics, localise = validation(model)
+        card["metrics"] = metrics
+        if localise is not None:
+            card["localise"] = localise
+    return model, card
+
+
+def _throughput(result, batch_size: int, side: int, precision: str) -> dict[str, float | str]:
+    """Speed of the run and the precision it ran at (``train.precision = "auto"`` resolved)."""
+    steps = result.steps - result.resumed_from
+    if steps <= 0 or result.train_time_s <= 0:
+        return {"precision": precision}
+    rate = steps / result.train_time_s
+    return {
+        "steps_per_s": round(rate, 3),
+        "images_per_s": round(rate * batch_size, 1),
+        "image_side_px": side,
+        "precision": precision,
+    }
+
+
+def validate_local(model, recipe, run_dir: Path, sink) -> tuple[dict, dict | None]:
+    """FishyRails validation (seed disjoint from training) -> metrics and default (K, θ).
+
+    Integration point: `core.data.synth.write_fishy`, `core.detect.pipeline.LocalDetector`,
+    `core.evaluate.evaluate_folder` / `best_setting` (other engineers' modules). If any is
+    missing, training still succeeds and the card says why it has no metrics.
+    """
+    try:
+        from core.data.synth import write_fishy
+        from core.detect.pipeline import LocalDetector
+        from core.evaluate import best_setting, evaluate_folder
+    except ImportError as err:
+        sink({"phase": "eval", "message": f"validation skipped: {err}"})
+        return {"fishy_val": {"skipped": f"missing module: {err}"}}, None
+    from core.train.data import _is_complete, _mark_complete, cache_dir
+
+    data = recipe.data
+    key = {"n": data.val_fishy, "seed": data.val_seed, "kind": "fishy"}
+    if tuple(data.crop_scale) != (1.0, 1.0):  # only when set, so earlier caches stay valid
+        key["crop_scale"] = list(data.crop_scale)
+    folder = cache_dir("fishy", key)
+    if not _is_complete(folder):
+        sink({"phase": "eval", "message": f"writing {data.val_fishy} FishyRails validation crops"})
+        write_fishy(folder / "set", data.val_fishy, data.val_seed, crop_scale=data.crop_scale)
+        _mark_complete(folder, key)
+    sink({"phase": "eval", "message": "evaluating on the validation set"})
+    detector = LocalDetector(model.eval(), {"model": getattr(model, "model_name", "")})
+    report = evaluate_folder(
+        detector,
+        folder / "set",
+        kernels=recipe.eval.kernels,
+        thresholds=recipe.eval.thresholds,
+        progress=lambda i, n: sink({"phase": "eval", "done": i, "total": n}),
+    )
+    kernel, threshold = best_setting(report)
+    keys = ("auroc", "ap", "fpr95", "f1_best", "k_best", "theta_best", "n", "n_pos")
+    metrics = {"fishy_val": {"seed": data.val_seed, **{k: report.get(k) for k in keys}}}
+    (run_dir / "val_report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
+    return metrics, {"density_kernel": int(kernel), "threshold": float(threshold)}
+
+
+def train_railmask(
+    recipe, run_dir: Path, sink, options: TrainOptions
+) -> tuple[Any, dict[str, Any]]:
+    """Train the rail-mask proposer; the card holds the IoU on held-out synthetic frames."""
+    from core.train.data import RailMaskBatches, prepare_frame_pool
+    from core.train.steps import RailMaskStep
+
+    train = recipe.train
+    model = _build_model(recipe, recipe.recipe.seed)
+    working_size = model.config.working_size
+    pool = prepare_frame_pool(recipe.data, working_size, progress=sink)
+    optimizer = _optimizer(model, train)
+    step = RailMaskStep(model, optimizer, precision=train.precision)
+    batches = RailMaskBatches(
+        pool,
+        recipe.augment,
+        train.batch_size,
+        recipe.recipe.seed,
+        obstacle_fraction=recipe.data.obstacle_fraction,
+    )
+    result = _fit(recipe, step, batches, run_dir, sink, options)
+    card: dict[str, Any] = {
+        "data": pool.description,
+        "train_time_s": round(result.train_time_s, 1),
+        "train_final": result.final_metrics,
+        "throughput": _throughput(result, train.batch_size, working_size, step.precision),
+        "metrics": {},
+    }
+    if options.evaluate:
+        val = prepare_frame_pool(recipe.data, working_size, validation=True, progress=sink)
+        card["metrics"] = {"synthetic_val": railmask_iou(model, val.images, val.masks)}
+        card["metrics"]["synthetic_val"]["seed"] = recipe.data.val_seed
+    return model, card
+
+
+def railmask_iou(model, images, masks, batch_size: int = 8) -> dict[str, float]:
+    """Pooled rail IoU at P(rail) >= 0.5 and in generous mode, plus the generous mode's recall.
+
+    Shapes:
+        images: (N, h, w, 3) uint8; masks: (N, h, w) uint8 {0, 1}.
+    """
+    import numpy as np
+    import torch
+
+    from core.detect.railmask import mask_from_probability
+    from core.models.preprocess import preprocess
+
+    model.eval()
+    counts = {"inter": 0, "union": 0, "g_inter": 0, "g_union": 0, "target": 0}
+    with torch.inference_mode():
+        for start in range(0, len(images), batch_size):
+            logits = model(preprocess(images[start : start + batch_size]))
+            probability = torch.softmax(logits.float(), dim=1)[:, 1].numpy()
+            for p, target in zip(probability, masks[start : start + batch_size], strict=True):
+                target = target.astype(bool)
+                plain = p >= 0.5
+                generous = mask_from_probability(p, generous=True).astype(bool)
+                counts["inter"] += int(np.sum(plain & target))
+                counts["union"] += int(np.sum(plain | target))
+                counts["g_inter"] += int(np.sum(generous & target))
+                counts["g_union"] += int(np.sum(generous | target))
+                counts["target"] += int(np.sum(target))
+    return {
+        "iou": round(counts["inter"] / max(1, counts["union"]), 4),
+        "iou_generous": round(counts["g_inter"] / max(1, counts["g_union"]), 4),
+        "recall_generous": round(counts["g_inter"] / max(1, counts["target"]), 4),
+        "n": int(len(images)),
+    }

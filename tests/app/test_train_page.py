@@ -1,0 +1,99 @@
+"""The Train page ("Adapt to your line"): form checks, and one real adaptation in a subprocess."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from streamlit.testing.v1 import AppTest
+from stubs import write_line_frames
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _app() -> AppTest:
+    at = AppTest.from_file(str(ROOT / "app.py"), default_timeout=120).run()
+    return at.switch_page("pages/train.py").run()
+
+
+def _errors(at: AppTest) -> list[str]:
+    return [e.value for e in at.error]
+
+
+def test_train_page_refuses_folders_outside_the_root_and_bad_names(app_env):
+    at = _app()
+    assert not at.exception
+    at.text_input(key="train_frames").input("../outside").run()
+    assert any("outside" in e for e in _errors(at)), _errors(at)
+    write_line_frames(app_env / "line", count=2)
+    at.text_input(key="train_frames").input("line").run()
+    assert not _errors(at), _errors(at)
+    assert any("2 frames, 2 with a rail mask" in c.value for c in at.caption)
+    at.text_input(key="train_name").input("local_rf21").run()  # a shipped name
+    assert any("shipped weights name" in e for e in _errors(at))
+    assert at.button(key="train_start").disabled
+    at.text_input(key="train_name").input("my line!").run()
+    assert any("A name is" in e for e in _errors(at))
+
+
+def test_train_page_adapts_in_a_subprocess_and_the_picker_lists_the_result(app_env):
+    write_line_frames(app_env / "line", count=6)
+    at = _app()
+    at.text_input(key="train_frames").input("line").run()
+    at.text_input(key="train_name").input("my_line").run()
+    at.number_input(key="train_steps").set_value(20).run()
+    at.checkbox(key="train_world").uncheck().run()
+    assert not at.button(key="train_start").disabled
+    at.button(key="train_start").click().run()
+    assert not at.exception and not _errors(at), _errors(at)
+    deadline = time.monotonic() + 400
+    while "_adapted_weights" not in at.session_state:
+        assert time.monotonic() < deadline, (_errors(at), at.main)
+        assert not _errors(at), _errors(at)
+        time.sleep(1.0)
+        at.run()
+    assert at.session_state["_adapted_weights"] == "my_line"
+    weights = Path(os.environ["RAILSIGHT_USER_WEIGHTS"]) / "my_line.safetensors"
+    assert weights.is_file() and weights.with_suffix(".json").is_file()
+    assert weights.with_suffix(".toml").is_file()  # the recipe that made them
+    table = at.dataframe[0].value
+    assert list(table["weights"]) == ["before", "after"]
+    at.button(key="train_use").click().run()
+    assert at.session_state["weights"] == "my_line"
+    # A new visit (another session): the sidebar's picker lists the adapted weights.
+    fresh = AppTest.from_file(str(ROOT / "app.py"), default_timeout=120).run()
+    assert "my_line" in fresh.sidebar.selectbox(key="weights").options
+
+
+def test_detect_page_adapts_to_a_handful_of_uploaded_photos(app_env, monkeypatch):
+    from stubs import png_bytes
+
+    import ui.state
+
+    started = {}
+
+    def fake_start(frames_dir, name, **kwargs):
+        started.update(frames_dir=frames_dir, name=name, **kwargs)
+        raise ui.state.TrainingBusy("stand-in: nothing started")
+
+    monkeypatch.setattr(ui.state, "start_adaptation", fake_start)
+    photo = png_bytes(__import__("numpy").full((90, 160, 3), 128, "uint8"), "PNG")
+    at = AppTest.from_file(str(ROOT / "app.py"), default_timeout=120).run()
+    uploader = at.file_uploader(key="adapt_uploads")
+    for i in range(2):
+        uploader.upload(f"p{i}.png", photo, "image/png")
+    at.run()
+    at.button(key="adapt_uploads_start").click().run()
+    assert any("give 5 to 20 photos, got 2" in e for e in _errors(at)), _errors(at)
+    at = AppTest.from_file(str(ROOT / "app.py"), default_timeout=120).run()
+    for i in range(6):
+        at.file_uploader(key="adapt_uploads").upload(f"p{i}.png", photo, "image/png")
+    at.run()
+    at.button(key="adapt_uploads_start").click().run()
+    assert started, _errors(at)
+    assert started["propose"] is True and started["steps"] == 200
+    assert started["name"].startswith("local_rf21_photos_")
+    written = sorted(p.name for p in Path(started["frames_dir"]).glob("*.png"))
+    assert written == [f"p{i}.png" for i in range(6)]
+    assert any("stand-in: nothing started" in e for e in _errors(at))

@@ -1,0 +1,202 @@
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from core import adapt as adapt_module
+from core.adapt import (
+    AdaptSettings,
+    LineFrame,
+    adapt,
+    adapt_recipe,
+    read_line_frames,
+    split_frames,
+    table,
+)
+from core.config import parse_recipe
+from core.data.folder import FolderDataset
+from core.io.images import write_png
+from core.io.weights import load_card, load_weights
+from core.train.data import PatchPools, with_folder_objects
+
+torch.set_num_threads(1)
+
+
+def track_frame(seed: int, size=(480, 270)) -> tuple[np.ndarray, np.ndarray]:
+    """A frame whose rail mask is a straight track narrowing towards a horizon at 40 %."""
+    width, height = size
+    rng = np.random.default_rng(seed)
+    image = rng.integers(60, 120, (height, width, 3), dtype=np.uint8)
+    mask = np.zeros((height, width), np.uint8)
+    horizon = int(0.4 * height)
+    for y in range(horizon, height):
+        t = (y - horizon) / (height - horizon)
+        half = 4 + t * 0.25 * width
+        left, right = int(width / 2 - half), int(width / 2 + half)
+        mask[y, left:right] = 1
+        image[y, left:right] = (150, 140, 130)
+        image[y, left : left + 3] = image[y, right - 3 : right] = 220  # the rails
+    return image, mask
+
+
+def line_folder(tmp_path, n: int, *, masks: bool = True):
+    folder = tmp_path / "frames"
+    for i in range(n):
+        image, mask = track_frame(i)
+        write_png(folder / f"f{i:02d}.png", image)
+        if masks:
+            write_png(folder / f"f{i:02d}_mask.png", mask * 255)  # 0/255 is accepted
+    return folder
+
+
+def test_read_line_frames_reads_masks_given_as_0_255(tmp_path):
+    frames = read_line_frames(line_folder(tmp_path, 3))
+    assert [f.name for f in frames] == ["f00", "f01", "f02"]
+    assert all(f.mask_source == "given" for f in frames)
+    assert set(np.unique(frames[0].rail_mask)) == {0, 1}
+    np.testing.assert_array_equal(frames[1].rail_mask, track_frame(1)[1])
+
+
+def test_read_line_frames_without_masks_names_them_or_proposes(tmp_path, monkeypatch):
+    folder = line_folder(tmp_path, 2, masks=False)
+    with pytest.raises(FileNotFoundError, match="2 of 2 frames have no NAME_mask.png.*--propose"):
+        read_line_frames(folder)
+    proposed = np.zeros((270, 480), np.uint8)
+    proposed[200:, 200:280] = 1
+    monkeypatch.setattr(
+        "core.detect.railmask.propose_rail_mask", lambda image, weights="railmask": proposed
+    )
+    frames = read_line_frames(folder, propose=True)
+    assert [f.mask_source for f in frames] == ["proposed", "proposed"]
+    np.testing.assert_array_equal(frames[0].rail_mask, proposed)
+
+
+def test_read_line_frames_refuses_a_mask_of_another_size(tmp_path):
+    folder = line_folder(tmp_path, 1)
+    write_png(folder / "f00_mask.png", np.zeros((10, 10), np.uint8))
+    with pytest.raises(ValueError, match="f00_mask.png"):
+        read_line_frames(folder)
+
+
+def test_split_is_seeded_disjoint_and_keeps_a_minimum_held_out():
+    image, mask = np.zeros((1, 1, 3), np.uint8), np.zeros((1, 1), np.uint8)
+    frames = [LineFrame(f"n{i:02d}", image, mask, "given") for i in range(12)]
+    train, held = split_frames(frames, 0.25, 3, seed=0)
+    assert len(held) == 3 and len(train) == 9
+    assert not {f.name for f in train} & {f.name for f in held}
+    again = split_frames(list(reversed(frames)), 0.25, 3, seed=0)  # by name, not by position
+    assert [f.name for f in again[1]] == [f.name for f in held]
+    assert len(split_frames(frames, 0.1, 3, seed=0)[1]) == 3  # the minimum wins
+    with pytest.raises(ValueError, match="at least 5"):
+        split_frames(frames[:4], 0.25, 3, seed=0)
+
+
+def test_adapt_recipe_starts_from_the_base_and_trains_on_the_line(tmp_path):
+    card = load_card("local_rf21")
+    settings = AdaptSettings(out=tmp_path / "my_line.safetensors", steps=123, lr=0.01)
+    config = adapt_recipe(card, settings, tmp_path / "crops")
+    recipe = parse_recipe(config)
+    assert recipe.recipe.name == "my_line"
+    assert recipe.train.init_weights.endswith("local_rf21.safetensors")
+    assert (recipe.train.steps, recipe.train.lr) == (123, 0.01)
+    assert recipe.data.objects_folder == str((tmp_path / "crops").resolve())
+    # The base's colour-constancy augmentation and sampling carry over unchanged.
+    assert recipe.augment == parse_recipe(card["resolved_config"]).augment
+    assert recipe.sampling == parse_recipe(card["resolved_config"]).sampling
+    assert recipe.data.crops == adapt_module.WORLD_MIX["crops"]
+
+
+def test_adapt_recipe_refuses_weights_that_are_not_local(tmp_path):
+    with pytest.raises(ValueError, match="not a local detector"):
+        adapt_recipe(load_card("railmask"), AdaptSettings(out=tmp_path / "x.safetensors"), tmp_path)
+
+
+def test_settings_refuse_bad_values(tmp_path):
+    with pytest.raises(ValueError, match=".safetensors"):
+        AdaptSettings(out=tmp_path / "x.pt")
+    with pytest.raises(ValueError, match="holdout"):
+        AdaptSettings(out=tmp_path / "x.safetensors", holdout=1.0)
+
+
+def test_folder_objects_join_objects_and_positives(tmp_path):
+    from core.data.synth import write_fishy_frames
+    from core.world.obstacles import ObstacleBank
+
+    frames = [(f"f{i}", *track_frame(i)) for i in range(2)]
+    write_fishy_frames(frames, tmp_path / "set", bank=ObstacleBank.procedural(0, 20), seed=0)
+    size = 64
+    pools = PatchPools(
+        images=np.zeros((2, size, size, 3), np.uint8),
+        masks=np.ones((2, size, size), np.uint8),
+        negatives=np.zeros((1, size, size, 3), np.uint8),
+        description={},
+    )
+    n_pairs = len(FolderDataset(tmp_path / "set")) // 2
+    joined = with_folder_objects(pools, tmp_path / "set", size)
+    assert len(joined.object_images) == n_pairs and len(joined.images) == 2 + n_pairs
+    assert (joined.object_masks == 2).any(axis=(1, 2)).all()  # every object crop has its obstacle
+    assert not (joined.masks[2:] == 2).any()  # clean twins carry no obstacle label
+    assert "folder_objects" in joined.description
+
+
+def fake_world(config, **kwargs):
+    """The small world part, without rendering: striped rail crops and noise negatives."""
+    rng = np.random.default_rng(0)
+    size = config.crop_size
+    images = np.full((4, size, size, 3), 90, np.uint8)
+    images[:, :, ::4] = 200
+    masks = np.zeros((4, size, size), np.uint8)
+    masks[:, :, size // 4 : 3 * size // 4] = 1
+    negatives = rng.integers(0, 256, (4, size, size, 3), dtype=np.uint8)
+    pools = PatchPools(images, masks, negatives, {"positives": "fake world"}, ("procedural",) * 4)
+    return with_folder_objects(pools, Path(config.objects_folder), size)
+
+
+def test_adapt_end_to_end_writes_weights_card_recipe_and_table(tmp_path, monkeypatch):
+    monkeypatch.setattr("core.train.data.prepare_patch_pools", fake_world)
+    frames = read_line_frames(line_folder(tmp_path, 6))
+    out = tmp_path / "weights" / "my_line.safetensors"
+    events = []
+    settings = AdaptSettings(
+        out=out, steps=3, variants=1, holdout_variants=1, bank_size=12, threads=1
+    )
+    result = adapt(frames, settings, progress=events.append)
+
+    loaded = load_weights(out)  # sha256 checked against the card
+    card = loaded.card
+    assert card["adapt"]["base"] == "local_rf21"
+    assert len(card["adapt"]["frames"]["holdout"]) == 3
+    assert card["adapt"]["before"]["n"] == card["adapt"]["after"]["n"] > 0
+    assert card["localise"]["density_kernel"] == result.after["k_best"]
+    assert card["metrics"]["line_holdout"] == result.after
+    assert card["resolved_config"]["train"]["init_weights"].endswith("local_rf21.safetensors")
+    # The recipe beside the weights parses to the recipe on the card.
+    recipe_text = out.with_suffix(".toml").read_text()
+    assert recipe_text.startswith("# Written by core adapt")
+    assert tomllib.loads(recipe_text) == card["resolved_config"]
+    rows = table(result.before, result.after)
+    assert [r["weights"] for r in rows] == ["before", "after"]
+    assert rows[0]["auroc"] == result.before["auroc"]
+    assert any(e.get("phase") == "train" and "step" in e for e in events)
+    assert json.loads(out.with_suffix(".json").read_text())["name"] == "my_line"
+
+
+def test_uploaded_photos_become_frames_and_bad_ones_write_nothing(tmp_path):
+    from core.adapt import write_uploaded_frames
+    from core.io.images import ImageError, encode_png
+
+    png = encode_png(track_frame(0)[0])
+    uploads = [("cab view.jpg", png), ("cab view.png", png), ("x/../y.png", png)]
+    uploads += [("a.png", png), ("b.png", png)]
+    names = write_uploaded_frames(uploads, tmp_path / "frames")
+    assert names == ["cab_view", "cab_view_2", "y", "a", "b"]
+    written = sorted(p.name for p in (tmp_path / "frames").iterdir())
+    assert written == ["a.png", "b.png", "cab_view.png", "cab_view_2.png", "y.png"]
+    with pytest.raises(ImageError, match="broken.png"):
+        write_uploaded_frames([*uploads[:4], ("broken.png", b"not an image")], tmp_path / "other")
+    assert not (tmp_path / "other").exists()
+    with pytest.raises(ValueError, match="5 to 20 photos"):
+        write_uploaded_frames(uploads[:2], tmp_path / "few")
