@@ -44,6 +44,8 @@ WORLD_MIX = {
     "objects": 600,
     "objects_per_frame": 2,
 }
+# A held-out set of a few dozen crops cannot rank (K, θ) settings closer than this in F1.
+SETTING_TOLERANCE = 0.02
 HOLDOUT_KEYS = ("auroc", "ap", "fpr95", "f1_best", "k_best", "theta_best", "n", "n_pos")
 
 
@@ -393,8 +395,9 @@ def holdout_metrics(
             rows, so before and after are compared at one setting).
 
     Returns:
-        `HOLDOUT_KEYS` plus ``f1_default``, ``clean_flagged`` (fraction of clean crops with a
-        detection at `default`) and ``default``.
+        `HOLDOUT_KEYS` plus ``k_pick``, ``theta_pick``, ``f1_pick`` (`pick_setting`),
+        ``f1_default``, ``clean_flagged`` (fraction of clean crops with a detection at `default`)
+        and ``default``.
     """
     from core.evaluate import evaluate_folder
 
@@ -406,12 +409,44 @@ def holdout_metrics(
         default=default,
     )
     clean = [p["found"] for p in report["per_image"] if not p["has_obstacle"]]
+    kernel, theta = pick_setting(report)
+    grid = report["f1_grid"]
+    f1_pick = grid["f1"][grid["kernels"].index(kernel)][grid["thresholds"].index(theta)]
     return {
         **{k: report.get(k) for k in HOLDOUT_KEYS},
+        "k_pick": kernel,
+        "theta_pick": theta,
+        "f1_pick": f1_pick,
         "f1_default": report["f1_default"],
         "clean_flagged": sum(clean) / len(clean) if clean else None,
         "default": [int(default[0]), float(default[1])],
     }
+
+
+def pick_setting(report: dict[str, Any], tolerance: float = SETTING_TOLERANCE) -> tuple[int, float]:
+    """The most conservative (K, θ) whose F1 is within `tolerance` of the best on `report`.
+
+    Among the settings of the report's F1 grid scoring at least F1_best - tolerance, the highest
+    threshold θ, then the largest kernel K: a small held-out set cannot tell those settings
+    apart, and of equals the one raising fewer alarms is the one to ship (on the held-out style
+    set the plain arg-max picked (7, 0.85) and flagged 26 % of clean crops; this rule picked
+    (11, 0.9), docs/BENCHMARKS.md).
+
+    Args:
+        report: an `core.evaluate` report (its ``f1_grid``).
+        tolerance: F1 below the best still counted as equal.
+    """
+    grid = report["f1_grid"]
+    f1 = np.asarray(grid["f1"], dtype=np.float64)
+    best = float(f1.max())
+    near = [
+        (float(theta), int(kernel))
+        for i, kernel in enumerate(grid["kernels"])
+        for j, theta in enumerate(grid["thresholds"])
+        if f1[i, j] >= best - tolerance
+    ]
+    theta, kernel = max(near)
+    return kernel, theta
 
 
 # ---------------------------------------------------------------------------------------------
@@ -497,11 +532,10 @@ def adapt(
         say({"phase": "eval", "message": "scoring the adapted weights on the held-out frames"})
         detector = LocalDetector(model.eval(), {"model": recipe.model.name})
         summary["after"] = holdout_metrics(detector, holdout_dir, recipe.eval, default)
-        best = summary["after"]
-        # (K, θ) chosen on the held-out frames of the line, as the world validation does for
-        # shipped weights.
-        localise = {"density_kernel": int(best["k_best"]), "threshold": float(best["theta_best"])}
-        return {"line_holdout": best}, localise
+        after = summary["after"]
+        # (K, θ) chosen on the held-out frames of the line (`pick_setting`).
+        localise = {"density_kernel": after["k_pick"], "threshold": after["theta_pick"]}
+        return {"line_holdout": after}, localise
 
     recipe_path = out.with_suffix(".toml")
     header = (
@@ -548,6 +582,8 @@ def table(before: dict[str, Any], after: dict[str, Any]) -> list[dict[str, Any]]
                 "auroc": metrics.get("auroc"),
                 "f1_best": metrics.get("f1_best"),
                 "k_theta": f"({metrics.get('k_best')}, {metrics.get('theta_best')})",
+                "picked": f"({metrics.get('k_pick')}, {metrics.get('theta_pick')})",
+                "f1_picked": metrics.get("f1_pick"),
                 "f1_default": metrics.get("f1_default"),
                 "clean_flagged": metrics.get("clean_flagged"),
                 "default": metrics.get("default"),

@@ -182,9 +182,9 @@ def adapt_results() -> None:
             "It is in the weights picker now."
         )
         st.caption(
-            "On the held-out frames of your line (obstacles pasted the FishyRails way): "
-            "F1_best at the (K, θ) picked there; F1 and clean crops flagged at the base card's "
-            "default setting."
+            "On the held-out frames of your line (obstacles pasted the FishyRails way): F1_best "
+            "over the (K, θ) grid; 'picked' is the setting the new card uses (the most cautious "
+            "within 0.02 of the best); F1 and clean crops flagged at the base card's default."
         )
         st.dataframe(table(summary["before"], summary["after"]), hide_index=True)
         # A callback: it runs before the sidebar's picker is drawn on the next run.

@@ -95,11 +95,13 @@ def run(args: argparse.Namespace) -> int:
     frames = read_line_frames(args.frames, args.masks, propose=args.propose, progress=sink)
     result = adapt(frames, settings, progress=sink)
     rows = table(result.before, result.after)
-    print(f"{'held-out frames':<16} {'AUROC':>6} {'F1_best':>8} {'(K, θ)':>12} {'F1_def':>7}")
+    header = f"{'held-out frames':<16} {'AUROC':>6} {'F1_best':>8} {'(K, θ)':>12}"
+    print(f"{header} {'picked':>12} {'F1':>6} {'F1_def':>7} {'flagged':>8}")
     for row in rows:
         print(
             f"{row['weights']:<16} {_fmt(row['auroc'])} {_fmt(row['f1_best'], 8)} "
-            f"{row['k_theta']:>12} {_fmt(row['f1_default'], 7)}"
+            f"{row['k_theta']:>12} {row['picked']:>12} {_fmt(row['f1_picked'])} "
+            f"{_fmt(row['f1_default'], 7)} {_fmt(row['clean_flagged'], 8)}"
         )
     print(json.dumps({"weights": str(result.weights), "table": rows}), file=sys.stderr)
     return 0

@@ -170,7 +170,8 @@ def test_adapt_end_to_end_writes_weights_card_recipe_and_table(tmp_path, monkeyp
     assert card["adapt"]["base"] == "local_rf21"
     assert len(card["adapt"]["frames"]["holdout"]) == 3
     assert card["adapt"]["before"]["n"] == card["adapt"]["after"]["n"] > 0
-    assert card["localise"]["density_kernel"] == result.after["k_best"]
+    picked = (result.after["k_pick"], result.after["theta_pick"])
+    assert (card["localise"]["density_kernel"], card["localise"]["threshold"]) == picked
     assert card["metrics"]["line_holdout"] == result.after
     assert card["resolved_config"]["train"]["init_weights"].endswith("local_rf21.safetensors")
     # The recipe beside the weights parses to the recipe on the card.
@@ -200,3 +201,19 @@ def test_uploaded_photos_become_frames_and_bad_ones_write_nothing(tmp_path):
     assert not (tmp_path / "other").exists()
     with pytest.raises(ValueError, match="5 to 20 photos"):
         write_uploaded_frames(uploads[:2], tmp_path / "few")
+
+
+def test_pick_setting_takes_the_most_conservative_near_best_setting():
+    from core.adapt import pick_setting
+
+    report = {
+        "f1_grid": {
+            "kernels": [7, 11],
+            "thresholds": [0.5, 0.85, 0.9, 0.95],
+            "f1": [[0.70, 0.873, 0.86, 0.80], [0.71, 0.865, 0.859, 0.83]],
+        }
+    }
+    # Best 0.873 at (7, 0.85); within 0.02: (7, 0.9) 0.86 and (11, 0.9) 0.859 -> highest θ, then K.
+    assert pick_setting(report, 0.02) == (11, 0.9)
+    assert pick_setting(report, 0.0) == (7, 0.85)  # no tolerance: the arg-max
+    assert pick_setting(report, 0.05) == (11, 0.95)
