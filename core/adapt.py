@@ -44,6 +44,8 @@ WORLD_MIX = {
     "objects": 600,
     "objects_per_frame": 2,
 }
+# `core adapt --railmask` fine-tunes the proposer only with at least this many given masks.
+MIN_RAILMASK_FRAMES = 20
 # A held-out set of a few dozen crops cannot rank (K, θ) settings closer than this in F1.
 SETTING_TOLERANCE = 0.02
 HOLDOUT_KEYS = ("auroc", "ap", "fpr95", "f1_best", "k_best", "theta_best", "n", "n_pos")
@@ -88,6 +90,11 @@ class AdaptSettings:
         threads: torch threads.
         work_dir: where the crops, the run folder and the held-out set go (default: a folder
             beside `out` named ``OUT_STEM.adapt``).
+        railmask: also fine-tune the rail-mask proposer on the adaptation frames' given masks
+            (needs `MIN_RAILMASK_FRAMES`); written as ``OUT_STEM_railmask.safetensors`` and named
+            on the local card as its ``proposer`` when it beats the shipped one on the held-out
+            frames.
+        railmask_steps: its fine-tuning steps.
     """
 
     out: Path
@@ -105,6 +112,8 @@ class AdaptSettings:
     seed: int = 0
     threads: int = 2
     work_dir: Path | None = None
+    railmask: bool = False
+    railmask_steps: int = 300
 
     def __post_init__(self) -> None:
         if Path(self.out).suffix != ".safetensors":
@@ -378,6 +387,96 @@ def _base_path(base: str) -> Path:
     return resolve_weights(base).resolve()
 
 
+def adapt_railmask(
+    adapt_frames: list[LineFrame],
+    holdout_frames: list[LineFrame],
+    settings: AdaptSettings,
+    *,
+    progress: Progress,
+) -> dict[str, Any]:
+    """Fine-tune the shipped rail-mask proposer on the frames' given masks (not proposed ones).
+
+    The proposer's own recipe with the line's frames (``data.frames_folder``) beside 60 world
+    frames, from the shipped weights, `settings.railmask_steps` steps; its IoU on the held-out
+    frames with given masks is the before/after.
+
+    Returns:
+        ``{"weights", "frames", "before", "after"}`` (IoU dicts of
+        `core.train.run.railmask_iou`), or ``{"skipped": why}`` with too few given masks.
+    """
+    from core.config import parse_recipe, to_toml
+    from core.io.images import write_png, write_text
+    from core.io.weights import load_card, load_weights, resolve_weights
+    from core.train.data import frame_shape
+    from core.train.run import TrainOptions, railmask_iou, train_recipe
+
+    given = [f for f in adapt_frames if f.mask_source == "given"]
+    held = [f for f in holdout_frames if f.mask_source == "given"]
+    if len(given) < MIN_RAILMASK_FRAMES or not held:
+        why = (
+            f"{len(given)} adaptation frames with a given mask and {len(held)} held out; "
+            f"fine-tuning the proposer needs {MIN_RAILMASK_FRAMES} and at least one"
+        )
+        progress({"phase": "railmask", "message": f"proposer not fine-tuned: {why}"})
+        return {"skipped": why}
+    base_card = load_card("railmask")
+    config = json.loads(json.dumps(base_card["resolved_config"]))
+    out = Path(settings.out)
+    name = f"{out.stem}_railmask"
+    folder = settings.folder / "railmask_frames"
+    for frame in given:
+        write_png(folder / f"{frame.name}.png", frame.image)
+        write_png(folder / f"{frame.name}_mask.png", frame.rail_mask)
+    config["recipe"].update(
+        name=name, seed=settings.seed, description=f"railmask adapted to a line ({name})"
+    )
+    config["data"].update(frames=60, frames_folder=str(folder.resolve()))
+    config["train"].update(
+        init_weights=str(resolve_weights("railmask").resolve()),
+        steps=settings.railmask_steps,
+        lr=0.001,
+        warmup=0.05,
+        checkpoint_every=max(50, settings.railmask_steps // 3),
+        threads=settings.threads,
+        log_every=10,
+    )
+    recipe = parse_recipe(config)
+    height, width = frame_shape(int(base_card["model_config"]["working_size"]))
+    images, masks = _resized([f.image for f in held], [f.rail_mask for f in held], (height, width))
+    before = railmask_iou(load_weights("railmask").model, images, masks)
+    progress({"phase": "railmask", "message": f"fine-tuning the proposer on {len(given)} frames"})
+    summary: dict[str, Any] = {"frames": len(given), "holdout": len(held), "before": before}
+
+    def validate(model) -> tuple[dict[str, Any], None]:
+        summary["after"] = railmask_iou(model, images, masks)
+        return {"line_holdout": summary["after"]}, None
+
+    path = out.with_name(f"{name}.safetensors")
+    write_text(path.with_suffix(".toml"), to_toml(config, f"Written by core adapt for {out.name}"))
+    train_recipe(
+        recipe,
+        path,
+        run_dir=settings.folder / "railmask_run",
+        sink=progress,
+        options=TrainOptions(resume=False, progress_bar=False),
+        recipe_reference=str(path.with_suffix(".toml")),
+        validation=validate,
+        extra_card={"adapt": summary},
+    )
+    return {"weights": str(path), **summary}
+
+
+def _resized(images, masks, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(N, h, w, 3) images (area) and (N, h, w) masks (nearest) at (h, w) = `shape`."""
+    import cv2
+
+    height, width = shape
+    return (
+        np.stack([cv2.resize(i, (width, height), interpolation=cv2.INTER_AREA) for i in images]),
+        np.stack([cv2.resize(m, (width, height), interpolation=cv2.INTER_NEAREST) for m in masks]),
+    )
+
+
 # ---------------------------------------------------------------------------------------------
 # Evaluation on the held-out frames
 
@@ -528,6 +627,14 @@ def adapt(
         "work_dir": str(work),
     }
 
+    extra: dict[str, Any] = {"adapt": summary}
+    if settings.railmask:
+        proposer = adapt_railmask(adapt_frames, holdout_frames, settings, progress=say)
+        summary["railmask"] = proposer
+        # The adapted proposer proposes this detector's masks only where it beats the shipped one.
+        if "after" in proposer and proposer["after"]["iou"] > proposer["before"]["iou"]:
+            extra["proposer"] = proposer["weights"]
+
     def validate(model) -> tuple[dict[str, Any], dict[str, Any]]:
         say({"phase": "eval", "message": "scoring the adapted weights on the held-out frames"})
         detector = LocalDetector(model.eval(), {"model": recipe.model.name})
@@ -552,7 +659,7 @@ def adapt(
         options=TrainOptions(resume=False, progress_bar=False),
         recipe_reference=str(recipe_path),
         validation=validate,
-        extra_card={"adapt": summary},
+        extra_card=extra,
     )
     say({"phase": "done", "message": f"adapted in {time.perf_counter() - began:.0f} s"})
     return AdaptResult(out, card, before, summary["after"], summary["frames"])

@@ -541,6 +541,8 @@ class RailMaskDataConfig:
         val_frames: held-out frames for the card's IoU.
         val_seed: first world seed of the validation frames; disjoint from training.
         negatives_seed: seed of the negative source used for pasted cut-outs.
+        frames_folder: optional folder of a user's frames (NAME.png + NAME_mask.png, resized to
+            the working size) that join the world frames, e.g. a line's own (`core adapt`).
     """
 
     frames: int = 800
@@ -551,6 +553,7 @@ class RailMaskDataConfig:
     val_frames: int = 60
     val_seed: int = 800_000
     negatives_seed: int = 2000
+    frames_folder: str = ""
 
     def __post_init__(self) -> None:
         if self.frames < 1:

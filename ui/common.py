@@ -126,7 +126,7 @@ def sidebar() -> str | None:
         if not names:
             st.error(
                 "No local-detector weights found in weights_recipes/. Train them with "
-                "`python -m core reproduce weights_recipes/local_rf21.toml`."
+                "`python -m core train weights_recipes/local_rf21.toml`."
             )
             return None
         default = state.selected_weights(names)

@@ -478,6 +478,7 @@ TRAIN_NAME = "train_name"
 TRAIN_STEPS = "train_steps"
 TRAIN_PROPOSE = "train_propose"
 TRAIN_WORLD = "train_world"
+TRAIN_RAILMASK = "train_railmask"
 TRAIN_START = "train_start"
 TRAIN_STOP = "train_stop"
 TRAIN_DISMISS = "train_dismiss"
@@ -517,7 +518,14 @@ def running_adaptation() -> int | None:
 
 
 def start_adaptation(
-    frames_dir: Path, name: str, *, base: str, steps: int, propose: bool, world: bool
+    frames_dir: Path,
+    name: str,
+    *,
+    base: str,
+    steps: int,
+    propose: bool,
+    world: bool,
+    railmask: bool = False,
 ) -> BackgroundJob:
     """Start ``python -m core adapt`` writing ``NAME.safetensors`` among the user's weights.
 
@@ -537,6 +545,7 @@ def start_adaptation(
     args += ["--work-dir", str(out_dir / "work"), "--progress", str(progress), "--quiet"]
     args += ["--propose"] if propose else []
     args += [] if world else ["--no-world"]
+    args += ["--railmask"] if railmask else []
     job = start_job(
         "adapt",
         args,

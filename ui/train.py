@@ -22,13 +22,14 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 
 @dataclass(frozen=True, slots=True)
 class AdaptRequest:
-    """What the form asks for: frames folder, new weights name, steps, mask source, world mix."""
+    """What the form asks for: frames folder, weights name, steps, masks, world mix, proposer."""
 
     frames_dir: Path
     name: str
     steps: int
     propose: bool
     world: bool
+    railmask: bool = False
 
 
 def frames_picker() -> Path | None:
@@ -84,6 +85,13 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
         value=True,
         key=state.TRAIN_WORLD,
     )
+    railmask = st.checkbox(
+        "Also fine-tune the rail-mask proposer on the given masks (20 or more; about 5 min more)",
+        value=False,
+        key=state.TRAIN_RAILMASK,
+        help="The adapted detector then proposes its masks with it, where it beats the shipped "
+        "proposer on the held-out frames.",
+    )
     if not _NAME.match(name):
         st.error("A name is 1-64 letters, digits, '-' or '_', starting with a letter or digit.")
         return None
@@ -92,7 +100,7 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
         return None
     if frames_dir is None:
         return None
-    return AdaptRequest(frames_dir, name, int(steps), bool(propose), bool(world))
+    return AdaptRequest(frames_dir, name, int(steps), bool(propose), bool(world), bool(railmask))
 
 
 def adapt_starter(base: str, request: AdaptRequest | None) -> None:
@@ -110,6 +118,7 @@ def adapt_starter(base: str, request: AdaptRequest | None) -> None:
                 steps=request.steps,
                 propose=request.propose,
                 world=request.world,
+                railmask=request.railmask,
             )
         except (state.TrainingBusy, OSError) as err:
             st.error(str(err))
@@ -187,6 +196,15 @@ def adapt_results() -> None:
             "within 0.02 of the best); F1 and clean crops flagged at the base card's default."
         )
         st.dataframe(table(summary["before"], summary["after"]), hide_index=True)
+        proposer = summary.get("railmask") or {}
+        if "after" in proposer:
+            used = "proposes this detector's masks" if card.get("proposer") else "is not used"
+            st.caption(
+                f"Rail-mask proposer on the held-out frames: IoU {proposer['before']['iou']:.3f} "
+                f"-> {proposer['after']['iou']:.3f}; the adapted one {used}."
+            )
+        elif proposer:
+            st.caption(f"Rail-mask proposer not fine-tuned: {proposer['skipped']}.")
         # A callback: it runs before the sidebar's picker is drawn on the next run.
         st.button(f"Use {name}", key=state.TRAIN_USE, on_click=state.use_weights, args=(name,))
 

@@ -62,6 +62,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--no-world", action="store_true", help="train on the line's crops only (no world mix)"
     )
+    parser.add_argument(
+        "--railmask",
+        action="store_true",
+        help="also fine-tune the rail-mask proposer on the given masks (>= 20 frames)",
+    )
+    parser.add_argument("--railmask-steps", type=int, default=300, help="its fine-tuning steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--work-dir", type=Path, default=None, help="default: OUT.adapt/")
@@ -90,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         threads=args.threads,
         work_dir=args.work_dir,
+        railmask=args.railmask,
+        railmask_steps=args.railmask_steps,
     )
     sink = ProgressSink(args.progress, args.quiet)
     frames = read_line_frames(args.frames, args.masks, propose=args.propose, progress=sink)
@@ -103,6 +111,15 @@ def run(args: argparse.Namespace) -> int:
             f"{row['k_theta']:>12} {row['picked']:>12} {_fmt(row['f1_picked'])} "
             f"{_fmt(row['f1_default'], 7)} {_fmt(row['clean_flagged'], 8)}"
         )
+    proposer = result.card["adapt"].get("railmask") or {}
+    if "after" in proposer:
+        print(
+            f"railmask IoU on held-out frames: {proposer['before']['iou']:.3f} -> "
+            f"{proposer['after']['iou']:.3f} ({proposer['weights']}; "
+            f"{'used' if result.card.get('proposer') else 'not used'} as this detector's proposer)"
+        )
+    elif proposer:
+        print(f"railmask not fine-tuned: {proposer['skipped']}")
     print(json.dumps({"weights": str(result.weights), "table": rows}), file=sys.stderr)
     return 0
 

@@ -322,7 +322,8 @@ class LocalDetector:
 
         Args:
             image: (H, W, 3) uint8 RGB.
-            rail_mask: (H, W) {0, 1}; None -> `propose_rail_mask(image)`.
+            rail_mask: (H, W) {0, 1}; None -> `propose_rail_mask(image)` with the card's
+                ``proposer`` (default "railmask").
             progress: progress(done, total) in crops (one step for a whole image).
 
         Returns:
@@ -334,7 +335,9 @@ class LocalDetector:
         image = _check_image(image)
         shape = image.shape[:2]
         if rail_mask is None:
-            mask, source = _check_mask(propose_rail_mask(image), shape), "proposed"
+            # An adapted detector may name the proposer adapted with it (`core adapt --railmask`).
+            proposer = str((self.card or {}).get("proposer") or "railmask")
+            mask, source = _check_mask(propose_rail_mask(image, proposer), shape), "proposed"
         else:
             mask, source = _check_mask(rail_mask, shape), "given"
         anomaly, coverage, boxes = self.anomaly_map(image, mask, progress)

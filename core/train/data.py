@@ -854,15 +854,47 @@ def prepare_frame_pool(
         write_npy(folder / "negatives.npy", negatives)
         _mark_complete(folder, key)
     images = np.load(folder / "images.npy", allow_pickle=False)
+    masks = np.load(folder / "masks.npy", allow_pickle=False)
+    description = {
+        "frames": f"{len(images)} embedded-world frames from seed {first}",
+        "size": list(images.shape[1:3]),
+    }
+    if config.frames_folder and not validation:
+        own_images, own_masks = _read_frames_folder(Path(config.frames_folder), images.shape[1:3])
+        images = np.concatenate([images, own_images])
+        masks = np.concatenate([masks, own_masks])
+        description["folder_frames"] = f"{len(own_images)} frames from {config.frames_folder}"
     return FramePool(
         images=images,
-        masks=np.load(folder / "masks.npy", allow_pickle=False),
+        masks=masks,
         negatives=np.load(folder / "negatives.npy", allow_pickle=False),
-        description={
-            "frames": f"{len(images)} embedded-world frames from seed {first}",
-            "size": list(images.shape[1:3]),
-        },
+        description=description,
     )
+
+
+def _read_frames_folder(folder: Path, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """A folder's NAME.png + NAME_mask.png frames at (h, w) = `shape` (area / nearest resize).
+
+    Raises:
+        ValueError: no frame with a mask in the folder.
+    """
+    import cv2
+
+    from core.io.images import list_images, read_image, read_mask
+
+    height, width = shape
+    images, masks = [], []
+    for path in list_images(folder, exclude_suffixes=("_mask.png", "_obstacle.png")):
+        mask_path = path.with_name(f"{path.stem}_mask.png")
+        if not mask_path.is_file():
+            continue
+        image = read_image(path)
+        mask = (read_mask(mask_path, expected_shape=image.shape[:2]) > 0).astype(np.uint8)
+        images.append(cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA))
+        masks.append(cv2.resize(mask, (width, height), interpolation=cv2.INTER_NEAREST))
+    if not images:
+        raise ValueError(f"{folder}: no NAME.png + NAME_mask.png frames found")
+    return np.stack(images), np.stack(masks)
 
 
 class RailMaskBatches:

@@ -53,8 +53,6 @@ class ProgressSink:
                 fh.write(json.dumps({"phase": "train", **event}) + "\n")
 
 
-
-
 @dataclass(frozen=True)
 class RunProgress:
     """Where a run stands, read back from its JSON-lines progress file (`read_progress`).
@@ -138,7 +136,7 @@ def train_recipe(
         extra_card: more card fields (e.g. `core.adapt`'s before/after table), read after
             training (and after `validation`), so either may still fill it in.
         validation: ``validation(model) -> (metrics, localise or None)`` replacing the recipe's
-            world validation of a PatchClass (e.g. `core.adapt`'s held-out frames of a line).
+            world validation (e.g. `core.adapt`'s held-out frames of a line).
 
     Returns:
         The card written.
@@ -153,7 +151,7 @@ def train_recipe(
     if recipe.recipe.kind == "patchclass":
         model, card = train_patchclass(recipe, run_dir, sink, options, validation)
     else:
-        model, card = train_railmask(recipe, run_dir, sink, options)
+        model, card = train_railmask(recipe, run_dir, sink, options, validation)
     card = {
         "name": out_path.stem,
         "recipe": recipe_reference,
@@ -345,7 +343,7 @@ def validate_local(model, recipe, run_dir: Path, sink) -> tuple[dict, dict | Non
 
 
 def train_railmask(
-    recipe, run_dir: Path, sink, options: TrainOptions
+    recipe, run_dir: Path, sink, options: TrainOptions, validation: Validation | None = None
 ) -> tuple[Any, dict[str, Any]]:
     """Train the rail-mask proposer; the card holds the IoU on held-out synthetic frames."""
     from core.train.data import RailMaskBatches, prepare_frame_pool
@@ -372,7 +370,9 @@ def train_railmask(
         "throughput": _throughput(result, train.batch_size, working_size, step.precision),
         "metrics": {},
     }
-    if options.evaluate:
+    if options.evaluate and validation is not None:
+        card["metrics"] = validation(model)[0]
+    elif options.evaluate:
         val = prepare_frame_pool(recipe.data, working_size, validation=True, progress=sink)
         card["metrics"] = {"synthetic_val": railmask_iou(model, val.images, val.masks)}
         card["metrics"]["synthetic_val"]["seed"] = recipe.data.val_seed

@@ -97,3 +97,31 @@ def test_detect_page_adapts_to_a_handful_of_uploaded_photos(app_env, monkeypatch
     written = sorted(p.name for p in Path(started["frames_dir"]).glob("*.png"))
     assert written == [f"p{i}.png" for i in range(6)]
     assert any("stand-in: nothing started" in e for e in _errors(at))
+
+
+def test_train_page_passes_the_form_to_the_adaptation(app_env, monkeypatch):
+    import ui.state
+
+    started = {}
+
+    def fake_start(frames_dir, name, **kwargs):
+        started.update(frames_dir=frames_dir, name=name, **kwargs)
+        raise ui.state.TrainingBusy("stand-in: nothing started")
+
+    monkeypatch.setattr(ui.state, "start_adaptation", fake_start)
+    write_line_frames(app_env / "line", count=2)
+    at = _app()
+    at.text_input(key="train_frames").input("line").run()
+    at.number_input(key="train_steps").set_value(120).run()
+    at.checkbox(key="train_propose").uncheck().run()
+    at.checkbox(key="train_railmask").check().run()
+    at.button(key="train_start").click().run()
+    assert started["frames_dir"] == (app_env / "line").resolve()
+    assert started["name"] == "local_rf21_line"
+    assert (started["steps"], started["propose"], started["world"], started["railmask"]) == (
+        120,
+        False,
+        True,
+        True,
+    )
+    assert any("stand-in: nothing started" in e for e in _errors(at))

@@ -217,3 +217,51 @@ def test_pick_setting_takes_the_most_conservative_near_best_setting():
     assert pick_setting(report, 0.02) == (11, 0.9)
     assert pick_setting(report, 0.0) == (7, 0.85)  # no tolerance: the arg-max
     assert pick_setting(report, 0.05) == (11, 0.95)
+
+
+def fake_frame_pool(config, working_size, *, validation=False, **kwargs):
+    """The proposer's world part without rendering: the line's own frames only."""
+    from core.train.data import FramePool, _read_frames_folder, frame_shape
+
+    images, masks = _read_frames_folder(Path(config.frames_folder), frame_shape(working_size))
+    negatives = np.random.default_rng(0).integers(0, 256, (3, 64, 64, 3), dtype=np.uint8)
+    return FramePool(images, masks, negatives, {"frames": "fake world"})
+
+
+def test_adapt_fine_tunes_the_proposer_with_enough_given_masks(tmp_path, monkeypatch):
+    from core.adapt import MIN_RAILMASK_FRAMES, adapt_railmask
+
+    monkeypatch.setattr("core.train.data.prepare_frame_pool", fake_frame_pool)
+    frames = read_line_frames(line_folder(tmp_path, MIN_RAILMASK_FRAMES + 2))
+    settings = AdaptSettings(
+        out=tmp_path / "w" / "line.safetensors", railmask=True, railmask_steps=2, threads=1
+    )
+    events = []
+    few = adapt_railmask(frames[:5], frames[5:], settings, progress=events.append)
+    assert "skipped" in few and "needs 20" in few["skipped"]
+    result = adapt_railmask(frames[:20], frames[20:], settings, progress=events.append)
+    weights = tmp_path / "w" / "line_railmask.safetensors"
+    assert result["weights"] == str(weights) and result["frames"] == 20 and result["holdout"] == 2
+    card = load_weights(weights).card
+    assert card["resolved_config"]["data"]["frames_folder"].endswith("railmask_frames")
+    assert card["resolved_config"]["train"]["init_weights"].endswith("railmask.safetensors")
+    assert card["metrics"]["line_holdout"] == result["after"]
+    assert 0.0 <= result["before"]["iou"] <= 1.0 and 0.0 <= result["after"]["iou"] <= 1.0
+
+
+def test_a_detector_proposes_with_the_proposer_its_card_names(monkeypatch):
+    from core.detect.pipeline import LocalDetector
+
+    asked = []
+
+    def fake_propose(image, weights="railmask", **kwargs):
+        asked.append(weights)
+        return np.ones(image.shape[:2], np.uint8)
+
+    monkeypatch.setattr("core.detect.pipeline.propose_rail_mask", fake_propose)
+    detector = LocalDetector.from_weights("local_rf21")
+    image = np.zeros((64, 64, 3), np.uint8)
+    detector.score(image)
+    detector.card["proposer"] = "/somewhere/line_railmask.safetensors"
+    detector.score(image)
+    assert asked == ["railmask", "/somewhere/line_railmask.safetensors"]
