@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from core.geometry.camera import Camera
+from core.io.images import read_named_source
 
 # Ignored distortion terms may move a frame pixel by at most this much before reading refuses.
 IGNORED_TOLERANCE_PX = 1.0
@@ -88,16 +89,7 @@ def read_camera(
         ValueError: unknown format, unreadable file, missing keys or bad values; the message names
             the file and the key.
     """
-    if isinstance(source, bytes | bytearray):
-        if name is None:
-            raise ValueError("calibration bytes need a file name to tell the format")
-        data = bytes(source)
-    else:
-        path = Path(source)
-        name = name or path.name
-        if not path.is_file():
-            raise FileNotFoundError(f"no calibration file {path}")
-        data = path.read_bytes()
+    data, name = read_named_source(source, name, "calibration")
     suffix = Path(name).suffix.lower()
     if suffix not in SUFFIXES:
         raise ValueError(

@@ -38,6 +38,7 @@ import numpy as np
 
 from core.geometry.camera import Camera
 from core.geometry.track import STANDARD_GAUGE_M, Segment, Track, rail_mask
+from core.io.images import read_named_source
 
 CSV_SUFFIXES = (".csv",)
 GEOJSON_SUFFIXES = (".geojson", ".json")
@@ -162,16 +163,7 @@ def read_track_map(source: str | os.PathLike | bytes, *, name: str | None = None
         ValueError: unknown format, missing columns, bad numbers, no line in the file; the
             message names the file (and the row for CSV).
     """
-    if isinstance(source, bytes | bytearray):
-        if name is None:
-            raise ValueError("track map bytes need a file name to tell the format")
-        data = bytes(source)
-    else:
-        path = Path(source)
-        name = name or path.name
-        if not path.is_file():
-            raise FileNotFoundError(f"no track map file {path}")
-        data = path.read_bytes()
+    data, name = read_named_source(source, name, "track map")
     suffix = Path(name).suffix.lower()
     try:
         text = data.decode("utf-8-sig")

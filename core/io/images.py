@@ -212,6 +212,30 @@ def list_images(folder: str | os.PathLike, exclude_suffixes: tuple[str, ...] = (
     )
 
 
+def read_named_source(
+    source: str | os.PathLike | bytes, name: str | None, what: str
+) -> tuple[bytes, str]:
+    """The bytes of a path or an upload, and the file name whose suffix tells their format.
+
+    Args:
+        source: a path, or the file's bytes (an upload).
+        name: the file name (required with bytes; default: the path's own name).
+        what: what the file is, for messages ("calibration", "track map").
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: bytes without a name.
+    """
+    if isinstance(source, bytes | bytearray):
+        if name is None:
+            raise ValueError(f"{what} bytes need a file name to tell the format")
+        return bytes(source), name
+    path = Path(source)
+    if not path.is_file():
+        raise FileNotFoundError(f"no {what} file {path}")
+    return path.read_bytes(), name or path.name
+
+
 def resolve_under(root: str | os.PathLike, candidate: str | os.PathLike) -> Path:
     """Resolve `candidate` (relative to `root`, or absolute) and refuse anything outside `root`.
 

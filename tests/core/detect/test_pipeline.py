@@ -60,7 +60,7 @@ def test_large_frame_is_tiled_along_the_track():
 def test_missing_mask_is_proposed(monkeypatch):
     proposed = np.zeros((64, 64), np.uint8)
     proposed[:, 20:40] = 1
-    monkeypatch.setattr(pipeline, "propose_rail_mask", lambda image: proposed)
+    monkeypatch.setattr(pipeline, "propose_rail_mask", lambda image, weights="railmask": proposed)
     score = fake_detector().score(red_image((64, 64)))
     assert score.mask_source == "proposed"
     np.testing.assert_array_equal(score.rail_mask, proposed)
