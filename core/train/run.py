@@ -63,7 +63,7 @@ class RunProgress:
         step: optimiser steps done; total: steps in all (0 before training starts).
         elapsed_s: training time so far, s.
         eta_s: remaining training time at the rate so far, s (None before the first line).
-        losses: (step, mean loss) of every training line, for the live chart.
+        losses: (step, mean loss) of every training line of the latest run, for the live chart.
     """
 
     phase: str = ""
@@ -103,6 +103,8 @@ def read_progress(path: Path) -> RunProgress:
         phase = str(event.get("phase", phase))
         message = str(event.get("message", message))
         if "step" in event and "total" in event:
+            if int(event["step"]) < step or (total and int(event["total"]) != total):
+                losses = []  # a second run in the same file (core adapt --railmask): start over
             step, total = int(event["step"]), int(event["total"])
             elapsed = float(event.get("elapsed_s", elapsed))
             if "loss" in event:

@@ -125,3 +125,14 @@ def test_read_progress_follows_a_growing_file(tmp_path):
     assert (progress.step, progress.total, progress.fraction) == (20, 40, 0.5)
     assert progress.eta_s == 10.0  # 0.5 s per step, 20 steps to go
     assert progress.losses == ((10, 0.7), (20, 0.5))
+
+
+def test_read_progress_starts_over_for_a_second_run_in_the_file(tmp_path):
+    from core.train.run import ProgressSink, read_progress
+
+    path = tmp_path / "progress.jsonl"
+    sink = ProgressSink(path, quiet=True)
+    sink({"phase": "train", "step": 300, "total": 300, "elapsed_s": 100.0, "loss": 0.1})
+    sink({"phase": "train", "step": 10, "total": 800, "elapsed_s": 5.0, "loss": 0.9})
+    progress = read_progress(path)
+    assert (progress.step, progress.total, progress.losses) == (10, 800, ((10, 0.9),))
