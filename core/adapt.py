@@ -48,7 +48,6 @@ WORLD_MIX = {
 MIN_RAILMASK_FRAMES = 20
 # A held-out set of a few dozen crops cannot rank (K, θ) settings closer than this in F1.
 SETTING_TOLERANCE = 0.02
-HOLDOUT_KEYS = ("auroc", "ap", "fpr95", "f1_best", "k_best", "theta_best", "n", "n_pos")
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,7 +136,7 @@ class AdaptResult:
     Attributes:
         weights: the adapted ``.safetensors``; card and recipe beside it.
         card: the card written.
-        before: held-out metrics of the base weights (AUROC, F1_best, ...; `HOLDOUT_KEYS`).
+        before: held-out metrics of the base weights (`holdout_metrics`).
         after: the same for the adapted weights.
         frames: adaptation and held-out frame names.
     """
@@ -407,7 +406,7 @@ def adapt_railmask(
     from core.config import parse_recipe, to_toml
     from core.io.images import write_png, write_text
     from core.io.weights import load_card, load_weights, resolve_weights
-    from core.train.data import frame_shape
+    from core.train.data import frame_shape, resize_frame
     from core.train.run import TrainOptions, railmask_iou, train_recipe
 
     given = [f for f in adapt_frames if f.mask_source == "given"]
@@ -442,7 +441,8 @@ def adapt_railmask(
     )
     recipe = parse_recipe(config)
     height, width = frame_shape(int(base_card["model_config"]["working_size"]))
-    images, masks = _resized([f.image for f in held], [f.rail_mask for f in held], (height, width))
+    resized = [resize_frame(f.image, f.rail_mask, (height, width)) for f in held]
+    images, masks = (np.stack(arrays) for arrays in zip(*resized, strict=True))
     before = railmask_iou(load_weights("railmask").model, images, masks)
     progress({"phase": "railmask", "message": f"fine-tuning the proposer on {len(given)} frames"})
     summary: dict[str, Any] = {"frames": len(given), "holdout": len(held), "before": before}
@@ -466,17 +466,6 @@ def adapt_railmask(
     return {"weights": str(path), **summary}
 
 
-def _resized(images, masks, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """(N, h, w, 3) images (area) and (N, h, w) masks (nearest) at (h, w) = `shape`."""
-    import cv2
-
-    height, width = shape
-    return (
-        np.stack([cv2.resize(i, (width, height), interpolation=cv2.INTER_AREA) for i in images]),
-        np.stack([cv2.resize(m, (width, height), interpolation=cv2.INTER_NEAREST) for m in masks]),
-    )
-
-
 # ---------------------------------------------------------------------------------------------
 # Evaluation on the held-out frames
 
@@ -484,7 +473,7 @@ def _resized(images, masks, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndar
 def holdout_metrics(
     detector, holdout_dir: Path, recipe_eval, default: tuple[int, float]
 ) -> dict[str, Any]:
-    """Evaluate on the held-out crops over the recipe's (K, θ) grid.
+    """Evaluate on the held-out crops over the recipe's (K, θ) grid (`core.evaluate` report).
 
     Args:
         detector: a `LocalDetector`.
@@ -494,11 +483,11 @@ def holdout_metrics(
             rows, so before and after are compared at one setting).
 
     Returns:
-        `HOLDOUT_KEYS` plus ``k_pick``, ``theta_pick``, ``f1_pick`` (`pick_setting`),
-        ``f1_default``, ``clean_flagged`` (fraction of clean crops with a detection at `default`)
-        and ``default``.
+        `core.evaluate.CARD_METRIC_KEYS` plus ``k_pick``, ``theta_pick``, ``f1_pick``
+        (`pick_setting`), ``f1_default``, ``clean_flagged`` (fraction of clean crops with a
+        detection at `default`) and ``default``.
     """
-    from core.evaluate import evaluate_folder
+    from core.evaluate import CARD_METRIC_KEYS, clean_flagged, evaluate_folder
 
     report = evaluate_folder(
         detector,
@@ -507,17 +496,16 @@ def holdout_metrics(
         thresholds=recipe_eval.thresholds,
         default=default,
     )
-    clean = [p["found"] for p in report["per_image"] if not p["has_obstacle"]]
     kernel, theta = pick_setting(report)
     grid = report["f1_grid"]
     f1_pick = grid["f1"][grid["kernels"].index(kernel)][grid["thresholds"].index(theta)]
     return {
-        **{k: report.get(k) for k in HOLDOUT_KEYS},
+        **{k: report.get(k) for k in CARD_METRIC_KEYS},
         "k_pick": kernel,
         "theta_pick": theta,
         "f1_pick": f1_pick,
         "f1_default": report["f1_default"],
-        "clean_flagged": sum(clean) / len(clean) if clean else None,
+        "clean_flagged": clean_flagged(report),
         "default": [int(default[0]), float(default[1])],
     }
 

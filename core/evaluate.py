@@ -373,6 +373,19 @@ def _fishy_index(data_dir: Path) -> list[dict[str, Any]] | None:
     return records if isinstance(records, list) else None
 
 
+# The figures a weights card keeps of an evaluation report (validation, a line's held-out frames).
+CARD_METRIC_KEYS = ("auroc", "ap", "fpr95", "f1_best", "k_best", "theta_best", "n", "n_pos")
+
+
+def clean_flagged(report: dict[str, Any]) -> float | None:
+    """Fraction of the report's obstacle-free images with a detection at its default (K_d, θ).
+
+    None when the report has no obstacle-free image.
+    """
+    clean = [p["found"] for p in report["per_image"] if not p["has_obstacle"]]
+    return sum(clean) / len(clean) if clean else None
+
+
 def best_setting(report: dict[str, Any]) -> tuple[int, float]:
     """(K_d, θ) maximising F1 in a report (ties: smallest K_d, then smallest θ)."""
     return int(report["k_best"]), float(report["theta_best"])

@@ -445,7 +445,7 @@ def robustness_report(
         ImageError: no such folder, or no images in it.
     """
     from core.data.folder import FolderDataset
-    from core.evaluate import evaluate_samples
+    from core.evaluate import clean_flagged, evaluate_samples
 
     chosen = select_corruptions(corruptions)
     dataset = FolderDataset(data_dir)
@@ -467,13 +467,12 @@ def robustness_report(
             on_scored=clean.add,
         )
         setting = (report["k"], report["theta"])
-        clean_images = [p for p in report["per_image"] if not p["has_obstacle"]]
-        n_clean = len(clean_images)
+        n_clean = sum(not p["has_obstacle"] for p in report["per_image"])
         entry = {
             "auroc": report["auroc"],
             "f1_best": report["f1_best"],
             "f1_default": report["f1_default"],
-            "clean_flagged": (sum(p["found"] for p in clean_images) / n_clean if n_clean else None),
+            "clean_flagged": clean_flagged(report),
             "clean_rail_score": clean.total / clean.pixels if clean.pixels else None,
             "clean_rail_score_per_crop": (
                 float(np.mean(clean.crop_means)) if clean.crop_means else None

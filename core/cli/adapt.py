@@ -15,14 +15,6 @@ import sys
 from pathlib import Path
 
 
-def _crop_scale(text: str) -> tuple[float, float]:
-    low, _, high = text.partition(",")
-    try:
-        return float(low), float(high or low)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected LOW,HIGH, got {text!r}") from err
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "adapt",
@@ -51,7 +43,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--variants", type=int, default=6, help="obstacle pastes per crop box")
     parser.add_argument(
-        "--crop-scale", type=_crop_scale, default=(0.7, 2.4), help="crop zoom range LOW,HIGH"
+        "--crop-scale",
+        type=float,
+        nargs=2,
+        metavar=("LOW", "HIGH"),
+        default=(0.7, 2.4),
+        help="crop zoom range, as `core data fishy --crop-scale` (default 0.7 2.4)",
     )
     parser.add_argument(
         "--obstacles", default="", help="folder of RGBA cut-outs (PNG) pasted beside the bank's"
@@ -89,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         steps=args.steps,
         lr=args.lr,
         variants=args.variants,
-        crop_scale=args.crop_scale,
+        crop_scale=tuple(args.crop_scale),
         obstacles=args.obstacles,
         bank_size=args.bank_size,
         world=not args.no_world,

@@ -14,15 +14,9 @@ import argparse
 import json
 from pathlib import Path
 
+from core.cli import size_type
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"size must look like 1920x1080, got {text!r}") from err
-    if width < 64 or height < 64:
-        raise argparse.ArgumentTypeError(f"size must be at least 64x64, got {text!r}")
-    return width, height
+_size = size_type(minimum=64)
 
 
 def _positive(text: str) -> int:

@@ -19,15 +19,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from core.cli import size_type
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"size must look like 1920x1080, got {text!r}") from err
-    if width < 1 or height < 1:
-        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
-    return width, height
+_size = size_type()
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -878,11 +878,8 @@ def _read_frames_folder(folder: Path, shape: tuple[int, int]) -> tuple[np.ndarra
     Raises:
         ValueError: no frame with a mask in the folder.
     """
-    import cv2
-
     from core.io.images import list_images, read_image, read_mask
 
-    height, width = shape
     images, masks = [], []
     for path in list_images(folder, exclude_suffixes=("_mask.png", "_obstacle.png")):
         mask_path = path.with_name(f"{path.stem}_mask.png")
@@ -890,11 +887,28 @@ def _read_frames_folder(folder: Path, shape: tuple[int, int]) -> tuple[np.ndarra
             continue
         image = read_image(path)
         mask = (read_mask(mask_path, expected_shape=image.shape[:2]) > 0).astype(np.uint8)
-        images.append(cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA))
-        masks.append(cv2.resize(mask, (width, height), interpolation=cv2.INTER_NEAREST))
+        image, mask = resize_frame(image, mask, shape)
+        images.append(image)
+        masks.append(mask)
     if not images:
         raise ValueError(f"{folder}: no NAME.png + NAME_mask.png frames found")
     return np.stack(images), np.stack(masks)
+
+
+def resize_frame(
+    image: np.ndarray, mask: np.ndarray, shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """A frame and its rail mask at (h, w) = `shape`.
+
+    The image is area-averaged, the mask resized nearest so it stays {0, 1}.
+    """
+    import cv2
+
+    height, width = shape
+    return (
+        cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA),
+        cv2.resize(mask, (width, height), interpolation=cv2.INTER_NEAREST),
+    )
 
 
 class RailMaskBatches:

@@ -313,7 +313,7 @@ def validate_local(model, recipe, run_dir: Path, sink) -> tuple[dict, dict | Non
     try:
         from core.data.synth import write_fishy
         from core.detect.pipeline import LocalDetector
-        from core.evaluate import best_setting, evaluate_folder
+        from core.evaluate import CARD_METRIC_KEYS, best_setting, evaluate_folder
     except ImportError as err:
         sink({"phase": "eval", "message": f"validation skipped: {err}"})
         return {"fishy_val": {"skipped": f"missing module: {err}"}}, None
@@ -338,8 +338,8 @@ def validate_local(model, recipe, run_dir: Path, sink) -> tuple[dict, dict | Non
         progress=lambda i, n: sink({"phase": "eval", "done": i, "total": n}),
     )
     kernel, threshold = best_setting(report)
-    keys = ("auroc", "ap", "fpr95", "f1_best", "k_best", "theta_best", "n", "n_pos")
-    metrics = {"fishy_val": {"seed": data.val_seed, **{k: report.get(k) for k in keys}}}
+    summary = {k: report.get(k) for k in CARD_METRIC_KEYS}
+    metrics = {"fishy_val": {"seed": data.val_seed, **summary}}
     (run_dir / "val_report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
     return metrics, {"density_kernel": int(kernel), "threshold": float(threshold)}
 
