@@ -227,11 +227,17 @@ def _label_an_image(label_server, page) -> None:
             clicked[side].append(((at[0] - box["x"]) / 2, (at[1] - box["y"]) / 2))  # image px
             count = len(clicked[side])
             expect(page.get_by_text(f"{count} on the {side} rail", exact=False)).to_be_visible()
-    page.get_by_role("button", name="Fill between rails").click()
-    settle(page)
     from core.mask_edit import fill_between_rails
 
     filled = fill_between_rails(
         np.zeros(SHAPE, np.uint8), np.array(clicked["left"]), np.array(clicked["right"])
     )
+    settle(page)
+    page.get_by_role("button", name="Fill between rails").click()
+    # Wait for the caption rather than for one idle moment: on a loaded machine the rerun the
+    # click triggers can start after settle() has already seen the app idle.
+    expect(
+        page.get_by_text(f"Rail mask {int(filled.sum())} px, obstacles", exact=False)
+    ).to_be_visible(timeout=30_000)
+    settle(page)
     assert _rail_px(page) == int(filled.sum())
