@@ -26,6 +26,7 @@ class PageEntry:
 PAGES = (
     PageEntry("pages/detect.py", "Detect", ":material/search:", is_default=True),
     PageEntry("pages/teach.py", "Teach the method", ":material/school:"),
+    PageEntry("pages/compare.py", "Compare reconstructions", ":material/compare:"),
     PageEntry("pages/evaluate.py", "Evaluate", ":material/monitoring:"),
     PageEntry("pages/label.py", "Label", ":material/draw:"),
     PageEntry("pages/reproject.py", "Reproject", ":material/straighten:"),

@@ -23,6 +23,7 @@ COMMANDS = (
     "robustness",
     "adapt",
     "reproject",
+    "reconstruct",
     "bench",
 )
 

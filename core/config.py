@@ -225,7 +225,7 @@ class RecipeInfo:
     """
 
     name: str
-    kind: Literal["patchclass", "railmask"]
+    kind: Literal["patchclass", "railmask", "autoencoder", "patchdiff"]
     seed: int = 0
     description: str = ""
 
@@ -575,8 +575,136 @@ class RailMaskRecipe:
     train: TrainConfig = TrainConfig()
 
 
-Recipe = PatchClassRecipe | RailMaskRecipe
-RECIPE_KINDS: dict[str, type] = {"patchclass": PatchClassRecipe, "railmask": RailMaskRecipe}
+@dataclass(frozen=True, slots=True)
+class ReconstructionLossConfig:
+    """``[loss]`` of an auto-encoder recipe: the generator's weighted terms (seed spec §5.3).
+
+    L_G = mse MSE + ssim L_SSIM + gan L_adv + emd L_EMD + mi L_MI; the paper's four runs are
+    mse = 1 (MSE AE), ssim = 1 (SSIM AE), gan = 1 (GAN AE) and gan = emd = mi = 1 (GAN + HIST).
+
+    Attributes:
+        mse: weight of the mean squared error (tanh space).
+        ssim: weight of mean(clamp(1 - SSIM, 0, 1) / 2), data range 2.
+        gan: weight of the adversarial term; > 0 trains the conditional discriminator too.
+        emd: weight of the squared-CDF histogram distance (YUV, `hist_bins` soft bins).
+        mi: weight of 1 - MI / H of the joint soft histograms.
+        real_label: the discriminator's target for real images (one-sided smoothing, seed 0.9).
+        conditional: the discriminator sees the rail mask beside the image (seed ``cgan = 1``).
+        discriminator_lr: its Adam learning rate (seed 1e-4; the generator's is ``train.lr``).
+        discriminator_beta1: its Adam beta1 (seed 0.5).
+        hist_bins: soft histogram bins on [0, 1] (seed 256).
+        hist_pixels: pixels per image the histograms are estimated on (a random subset, the same
+            for output and target; "memory-aware": 4096 of 16,384 at 128 px), 0 = all.
+    """
+
+    mse: float = 0.0
+    ssim: float = 0.0
+    gan: float = 0.0
+    emd: float = 0.0
+    mi: float = 0.0
+    real_label: float = 0.9
+    conditional: bool = True
+    discriminator_lr: float = 1e-4
+    discriminator_beta1: float = 0.5
+    hist_bins: int = 256
+    hist_pixels: int = 4096
+
+    def __post_init__(self) -> None:
+        weights = (self.mse, self.ssim, self.gan, self.emd, self.mi)
+        if min(weights) < 0 or not any(weights):
+            raise ValueError("loss weights must be >= 0 and at least one > 0")
+        if not 0.0 < self.real_label <= 1.0:
+            raise ValueError(f"loss.real_label must be in (0, 1], got {self.real_label}")
+        if self.hist_bins < 2 or self.hist_pixels < 0:
+            raise ValueError("loss.hist_bins must be >= 2 and loss.hist_pixels >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class ReconstructionSamplingConfig:
+    """``[sampling]`` of an auto-encoder recipe.
+
+    Attributes:
+        sub_crop: side of the training window, px, a multiple of 32 (the network is convolutional,
+            so weights trained on 128 px windows reconstruct 224 px crops; 128 px costs a quarter
+            of 224 px per image on the 2-core target).
+        scale_jitter: max relative zoom of the window (the seed resized by 0.5-2x).
+    """
+
+    sub_crop: int = 128
+    scale_jitter: float = 0.15
+
+    def __post_init__(self) -> None:
+        if self.sub_crop < 32 or self.sub_crop % 32:
+            raise ValueError(f"sampling.sub_crop must be a multiple of 32, got {self.sub_crop}")
+        if not 0.0 <= self.scale_jitter < 0.5:
+            raise ValueError("sampling.scale_jitter must be in [0, 0.5)")
+
+
+@dataclass(frozen=True, slots=True)
+class AutoEncoderRecipe:
+    """An auto-encoder recipe (``kind = "autoencoder"``): obstacle-free crops -> reconstructions.
+
+    The ``[data]`` section is the local detector's (`PatchDataConfig`; the same values share its
+    cache): the AE trains on its rail crops and, with ``object_twins``, the clean twins of the
+    object crops. The card's metrics are the plain reconstruction-error detectors (mean |x - x̂|
+    and 1 - SSIM, seed §6.2) on the validation set; ``[eval]`` is their (K, θ) grid.
+    """
+
+    recipe: RecipeInfo
+    model: ModelSection
+    loss: ReconstructionLossConfig
+    data: PatchDataConfig = PatchDataConfig()
+    sampling: ReconstructionSamplingConfig = ReconstructionSamplingConfig()
+    augment: AugmentConfig = AugmentConfig()
+    train: TrainConfig = TrainConfig()
+    eval: LocalEvalConfig = LocalEvalConfig()
+
+
+@dataclass(frozen=True, slots=True)
+class PatchDiffSource:
+    """``[reconstruction]`` of a PatchDiff recipe: whose reconstructions it compares against.
+
+    Attributes:
+        autoencoder: weights name (or ``.safetensors`` path) of the auto-encoder.
+        objects: how many of the data's object crops are reconstructed and trained on (the
+            reconstructions are computed once and cached; 0 = none, the seed's pairs only).
+    """
+
+    autoencoder: str
+    objects: int = 600
+
+    def __post_init__(self) -> None:
+        if self.objects < 0:
+            raise ValueError("reconstruction.objects must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class PatchDiffRecipe:
+    """A PatchDiff recipe (``kind = "patchdiff"``): PatchClass on image ‖ reconstruction (§3.5).
+
+    Samples as seed §4.1: "same" = a crop with its own reconstruction (target 1 on the rails),
+    "different" = a non-railway image with the reconstruction of a railway crop (target 0 on that
+    crop's rails), plus object crops with their reconstruction (obstacle 0, rail 1). The
+    reconstructions are uint8, at training and test time alike (fixing seed §12.12).
+    """
+
+    recipe: RecipeInfo
+    model: ModelSection
+    reconstruction: PatchDiffSource
+    data: PatchDataConfig = PatchDataConfig()
+    sampling: PatchSamplingConfig = PatchSamplingConfig()
+    augment: AugmentConfig = AugmentConfig()
+    train: TrainConfig = TrainConfig()
+    eval: LocalEvalConfig = LocalEvalConfig()
+
+
+Recipe = PatchClassRecipe | RailMaskRecipe | AutoEncoderRecipe | PatchDiffRecipe
+RECIPE_KINDS: dict[str, type] = {
+    "patchclass": PatchClassRecipe,
+    "railmask": RailMaskRecipe,
+    "autoencoder": AutoEncoderRecipe,
+    "patchdiff": PatchDiffRecipe,
+}
 
 
 def _toml_value(value: Any, where: str) -> str:

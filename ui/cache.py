@@ -16,6 +16,7 @@ import numpy as np
 import streamlit as st
 
 if TYPE_CHECKING:
+    from core.compare import ComparePlan, Comparison
     from core.detect.localise import Localisation
     from core.detect.pipeline import LocalDetector, ScoreResult
     from core.geometry.camera import Camera
@@ -144,11 +145,11 @@ def detector(name: str) -> LocalDetector:
 def _detector(name: str, version: str) -> LocalDetector:
     import torch
 
-    from core.detect.pipeline import LocalDetector
-
     # Several sessions share a few cores; one intra-op thread pool per process is plenty.
     torch.set_num_threads(max(1, min(4, torch.get_num_threads())))
-    return LocalDetector.from_weights(name)
+    from core.detect.reconstruction import detector_from_weights
+
+    return detector_from_weights(name)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -582,6 +583,133 @@ def reprojection(
     background = np.zeros((size[1], size[0], 3), np.uint8) if image is None else image
     overlay = viz.mask_overlay(background, mask, opacity=opacity, colour=MASK_COLOUR)
     return ReprojectionView(mask, shrink_to_width(overlay, DISPLAY_WIDTH_PX), len(tracks))
+
+
+# ---------------------------------------------------------------------------------------------
+# Compare page: reconstructions once per (auto-encoder, image), maps once per (detector, image);
+# only `comparison` (the localisation at K and theta) runs again when a slider moves.
+
+
+@st.cache_data(ttl=60, show_spinner=False)
+def global_weight_cards() -> dict[str, dict[str, Any]]:
+    """The cards of the installed auto-encoders and PatchDiffs (shipped and the user's), by name.
+
+    Re-read at most every 60 s, so weights that a training run finishes show up without a restart.
+    """
+    from core.compare import is_global_card
+    from core.io.weights import list_weights, load_card
+
+    cards = {}
+    for name in list_weights():
+        try:
+            card = load_card(name)
+        except (FileNotFoundError, ValueError):
+            continue  # a broken card must not take the page down; loading it says why
+        if is_global_card(card):
+            cards[name] = card
+    return cards
+
+
+def compare_plan(local: str | None) -> ComparePlan:
+    """What the Compare page shows: `core.compare.plan_comparison` on the installed weights."""
+    from core.compare import plan_comparison
+
+    return plan_comparison(global_weight_cards(), local)
+
+
+def autoencoder(name: str) -> Any:
+    """The process-wide auto-encoder `name` (eval mode); shared by all sessions, never mutate."""
+    return _autoencoder(name, weights_version(name))
+
+
+@st.cache_resource(show_spinner="Loading the auto-encoder...", max_entries=8)
+def _autoencoder(name: str, version: str) -> Any:
+    import torch
+
+    from core.detect.reconstruction import load_autoencoder
+
+    torch.set_num_threads(max(1, min(4, torch.get_num_threads())))
+    return load_autoencoder(name).model
+
+
+def reconstruction(autoencoder_name: str, image: np.ndarray) -> np.ndarray:
+    """The auto-encoder's reconstruction of `image`: (H, W, 3) uint8, computed once per image."""
+    return _reconstruction(autoencoder_name, weights_version(autoencoder_name), image)
+
+
+@st.cache_data(max_entries=32, show_spinner="Reconstructing the image...")
+def _reconstruction(name: str, version: str, image: np.ndarray) -> np.ndarray:
+    from core.compare import reconstruct_image
+
+    return reconstruct_image(autoencoder(name), image)
+
+
+def patchdiff_map(name: str, autoencoder_name: str, image: np.ndarray) -> np.ndarray:
+    """PatchDiff `name`'s anomaly map of `image` ((H, W) float32 in [0, 1]), once per image.
+
+    It compares `image` with the cached `reconstruction` by `autoencoder_name` (the one its card
+    names), so the auto-encoder runs once per image for all the page's panels.
+    """
+    versions = (weights_version(name), weights_version(autoencoder_name))
+    return _patchdiff_map(name, autoencoder_name, versions, image)
+
+
+@st.cache_data(max_entries=32, show_spinner="Comparing image and reconstruction...")
+def _patchdiff_map(
+    name: str, autoencoder_name: str, versions: tuple[str, str], image: np.ndarray
+) -> np.ndarray:
+    from core.compare import patchdiff_map as compute
+
+    return compute(detector(name), image, reconstruction(autoencoder_name, image))
+
+
+def comparison(
+    plan: ComparePlan,
+    image: np.ndarray,
+    rail_mask: np.ndarray,
+    density_kernel: int,
+    threshold: float,
+) -> Comparison:
+    """Every panel of the Compare page at (K, theta), from the cached reconstructions and maps.
+
+    Args:
+        plan: what to show (`compare_plan`, less what failed to load).
+        image: (H, W, 3) uint8, crop-sized.
+        rail_mask: (H, W) uint8 {0, 1}.
+        density_kernel: K, odd, px, shared by every map.
+        threshold: theta in [0, 1), shared.
+    """
+    versions = tuple(weights_version(name) for name in plan.weight_names)
+    return _comparison(plan, versions, image, rail_mask, density_kernel, threshold)
+
+
+# An entry holds a handful of crop-sized panels and densities (a few MB).
+@st.cache_data(max_entries=16, show_spinner=False)
+def _comparison(
+    plan: ComparePlan,
+    versions: tuple[str, ...],
+    image: np.ndarray,
+    rail_mask: np.ndarray,
+    density_kernel: int,
+    threshold: float,
+) -> Comparison:
+    from core.compare import build_comparison
+
+    reconstructions = {name: reconstruction(name, image) for name in plan.autoencoders}
+    maps = {name: patchdiff_map(name, ae, image) for name, ae in plan.patchdiffs}
+    if plan.local:
+        maps[plan.local] = score(plan.local, image, rail_mask).anomaly_map
+    return build_comparison(
+        image, rail_mask, plan, reconstructions, maps, density_kernel, threshold
+    )
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def track_crops(rail_mask: np.ndarray) -> list:
+    """The crops along the tracks of a frame's rail mask (`core.compare.track_crops`)."""
+    from core.compare import track_crops as boxes
+
+    return boxes(rail_mask)
 
 
 def clear_all() -> None:

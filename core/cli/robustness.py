@@ -53,9 +53,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _is_railmask(args: argparse.Namespace) -> bool:
     """True when --weights names rail-mask weights (read from the card, no model built)."""
+    from core.detect.reconstruction import ERROR_DETECTORS
     from core.io.weights import load_card
 
-    if args.untrained:
+    if args.untrained or args.weights in ERROR_DETECTORS:
         return False
     return str(load_card(args.weights).get("model", "")).startswith("railmask")
 

@@ -18,7 +18,8 @@ def add_weights_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--weights",
         default="local_rf21",
-        help="shipped weights name or a .safetensors file with its .json card (default local_rf21)",
+        help="detector: a weights name (local_rf21, patchdiff_gan_hist, ...), ae_mse_error / "
+        "ae_ssim_error, or a .safetensors file with its .json card (default local_rf21)",
     )
     parser.add_argument(
         "--untrained",
@@ -48,7 +49,9 @@ def detector_from_args(args: argparse.Namespace):
     set_threads(args)
     if args.untrained:
         return LocalDetector.untrained(device=args.device)
-    return LocalDetector.from_weights(args.weights, device=args.device)
+    from core.detect.reconstruction import detector_from_weights
+
+    return detector_from_weights(args.weights, device=args.device)
 
 
 def input_images(source: Path) -> list[Path]:

@@ -40,6 +40,8 @@ class ScoreResult:
         rail_mask: (H, W) uint8 {0, 1} used (given or proposed).
         mask_source: "given" or "proposed".
         crops: the crop boxes scored, frame px; [] when the image was scored whole.
+        reconstruction: (H, W, 3) uint8, the obstacle-free reconstruction a global detector
+            compared the image with (crop-sized images); None for local detectors and frames.
     """
 
     anomaly_map: np.ndarray = field(repr=False)
@@ -47,6 +49,7 @@ class ScoreResult:
     rail_mask: np.ndarray = field(repr=False)
     mask_source: MaskSource
     crops: list = field(default_factory=list)
+    reconstruction: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def scored_whole(self) -> bool:
@@ -357,8 +360,14 @@ class LocalDetector:
 
 @functools.lru_cache(maxsize=8)
 def load_detector(weights: str = "local_rf21") -> LocalDetector:
-    """Cached `LocalDetector.from_weights` (one per weights name per process; do not mutate)."""
-    return LocalDetector.from_weights(weights)
+    """Cached detector of any kind by name (one per name per process; do not mutate).
+
+    See `core.detect.reconstruction.detector_from_weights`: local, PatchDiff or an auto-encoder's
+    reconstruction error.
+    """
+    from core.detect.reconstruction import detector_from_weights
+
+    return detector_from_weights(weights)
 
 
 def detect(

@@ -209,8 +209,15 @@ def check_state_dict(model: Any, state: dict[str, Any], where: str) -> None:
         raise WeightsError(f"{where}: tensors do not match the model: {' / '.join(problems)}")
 
 
-def save_weights(model: Any, card: dict[str, Any], path: str | os.PathLike) -> Path:
+def save_weights(
+    model: Any, card: dict[str, Any], path: str | os.PathLike, *, storage: str = "float32"
+) -> Path:
     """Write ``path`` (safetensors) and its card ``path.with_suffix(".json")``, both atomically.
+
+    ``storage = "float16"`` stores floating tensors at half precision (the auto-encoders: 6.6 MB
+    instead of 13 MB each); `load_weights` casts them back to the model's float32. The card
+    records it as ``storage_dtype``. Round the model first (`round_to_float16`) so the metrics
+    measured before saving are the stored weights' own.
 
     The card is completed with ``name``, ``format``, ``model`` (from ``model.model_name`` unless
     given), ``model_config``, ``num_params``, ``receptive_field`` (local nets), ``sha256`` and
@@ -226,7 +233,11 @@ def save_weights(model: Any, card: dict[str, Any], path: str | os.PathLike) -> P
     path = Path(path)
     if path.suffix != SUFFIX:
         raise WeightsError(f"{path}: weights must be saved as a {SUFFIX} file")
+    if storage not in ("float32", "float16"):
+        raise WeightsError(f"storage must be float32 or float16, got {storage!r}")
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    if storage == "float16":
+        state = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
     data = save(state, metadata={"format": FORMAT})
     write_bytes(path, data)
     name = card.get("model", getattr(model, "model_name", None))
@@ -238,11 +249,27 @@ def save_weights(model: Any, card: dict[str, Any], path: str | os.PathLike) -> P
         full["receptive_field"] = int(model.receptive_field)
     full["num_params"] = sum(p.numel() for p in model.parameters())
     full.update({k: v for k, v in card.items() if k not in full})
+    full["storage_dtype"] = storage
     full["sha256"] = hashlib.sha256(data).hexdigest()
     full.setdefault("created", datetime.now(UTC).isoformat(timespec="seconds"))
     text = json.dumps(full, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
     write_bytes(card_path(path), text.encode("utf-8"))
     return path
+
+
+def round_to_float16(model: Any) -> Any:
+    """Round every floating parameter and buffer to float16 precision, in place (stays float32).
+
+    After this, saving with ``storage="float16"`` loses nothing: the stored model is the one
+    that was validated.
+    """
+    import torch
+
+    with torch.no_grad():
+        for tensor in [*model.parameters(), *model.buffers()]:
+            if tensor.is_floating_point():
+                tensor.copy_(tensor.half().float())
+    return model
 
 
 def load_weights(
@@ -276,5 +303,6 @@ def load_weights(
     except ValueError as err:
         raise WeightsError(f"{card_path(path)}: bad model_config ({err})") from err
     check_state_dict(model, state, str(path))
+    # float16-stored weights (``storage_dtype``) are copied into the float32 model.
     model.load_state_dict(state, strict=True)
     return LoadedWeights(model=model.to(device).eval(), card=card, path=path)

@@ -15,14 +15,15 @@ def preprocess(
     """Scale to [0, 1] and normalise with ImageNet mean and std, channels first.
 
     Args:
-        image: (H, W, 3) or (B, H, W, 3) uint8 RGB, as a numpy array or a torch tensor.
+        image: (H, W, 3k) or (B, H, W, 3k) uint8: one RGB image (k = 1), or k RGB images stacked
+            on the channel axis (PatchDiff's image ‖ reconstruction, k = 2); numpy or torch.
         device: where the result lives (default: the input tensor's device, or CPU).
 
     Returns:
-        (B, 3, H, W) float32 tensor, roughly in [-2.1, 2.6].
+        (B, 3k, H, W) float32 tensor, roughly in [-2.1, 2.6].
 
     Raises:
-        ValueError: not uint8, or not 3 channels last.
+        ValueError: not uint8, or the channels (last) not a multiple of 3.
     """
     if isinstance(image, np.ndarray):
         if image.dtype != np.uint8:
@@ -38,11 +39,12 @@ def preprocess(
         raise ValueError(f"expected a numpy array or torch tensor, got {type(image).__name__}")
     if tensor.ndim == 3:
         tensor = tensor[None]
-    if tensor.ndim != 4 or tensor.shape[-1] != 3:
+    if tensor.ndim != 4 or tensor.shape[-1] == 0 or tensor.shape[-1] % 3:
         raise ValueError(f"expected (H, W, 3) or (B, H, W, 3) RGB, got shape {tuple(tensor.shape)}")
     if device is not None:
         tensor = tensor.to(device)
-    mean = torch.tensor(IMAGENET_MEAN, device=tensor.device).view(1, 3, 1, 1) * 255.0
-    std = torch.tensor(IMAGENET_STD, device=tensor.device).view(1, 3, 1, 1) * 255.0
+    k = tensor.shape[-1] // 3
+    mean = torch.tensor(IMAGENET_MEAN * k, device=tensor.device).view(1, 3 * k, 1, 1) * 255.0
+    std = torch.tensor(IMAGENET_STD * k, device=tensor.device).view(1, 3 * k, 1, 1) * 255.0
     # (x / 255 - mean) / std folded into one affine map on the 0-255 values.
     return (tensor.permute(0, 3, 1, 2).float() - mean) / std

@@ -37,7 +37,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from core.config import AugmentConfig, PatchDataConfig, PatchSamplingConfig, RailMaskDataConfig
+from core.config import (
+    AugmentConfig,
+    PatchDataConfig,
+    PatchSamplingConfig,
+    RailMaskDataConfig,
+    ReconstructionSamplingConfig,
+)
 from core.world.colour import apply_gains, greyscale, hue_rotate, random_white_balance_gains
 from core.world.effects import down_up, linear_motion_blur
 
@@ -444,6 +450,21 @@ def photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConf
     return np.ascontiguousarray(out)
 
 
+def photometric_pair(
+    pair: np.ndarray, rng: np.random.Generator, config: AugmentConfig
+) -> np.ndarray:
+    """`photometric` applied alike to an image and its reconstruction: (H, W, 6) uint8 -> copy.
+
+    The two sit side by side through one draw of every jitter, so a colour cast, blur or JPEG
+    round trip is the same on both: PatchDiff must learn what differs in content, and a camera's
+    look changes image and reconstruction together (the AE reconstructs what it is shown).
+    """
+    width = pair.shape[1]
+    side_by_side = np.concatenate([pair[..., :3], pair[..., 3:]], axis=1)
+    jittered = photometric(np.ascontiguousarray(side_by_side), rng, config)
+    return np.concatenate([jittered[:, :width], jittered[:, width:]], axis=-1)
+
+
 def _window(rng: np.random.Generator, mask: np.ndarray, side: int) -> tuple[int, int]:
     """Top-left of a side x side window, centred near a random rail pixel when there is one."""
     height, width = mask.shape
@@ -469,6 +490,9 @@ def _resize(array: np.ndarray, size: int, nearest: bool = False) -> np.ndarray:
         if nearest
         else (cv2.INTER_AREA if array.shape[0] > size else cv2.INTER_LINEAR)
     )
+    if array.ndim == 3 and array.shape[2] > 4:  # OpenCV resizes at most 4 channels at once
+        parts = [array[..., i : i + 3] for i in range(0, array.shape[2], 3)]
+        return np.concatenate([_resize(part, size, nearest) for part in parts], axis=-1)
     return cv2.resize(array, (size, size), interpolation=mode)
 
 
@@ -640,6 +664,13 @@ class PatchBatches:
             pools = replace(
                 pools, object_masks=with_obstacle_halo(pools.object_masks, sampling.obstacle_halo)
             )
+        # PatchDiff: 6-channel crops (image ‖ its reconstruction); a negative is paired with the
+        # reconstruction of the rail crop whose mask it borrows (seed §4.1, mode 1).
+        self.paired = pools.images.shape[-1] == 6
+        if self.paired and len(pools.object_images) and pools.object_images.shape[-1] != 6:
+            raise ValueError("paired (6-channel) crops need 6-channel object crops too")
+        if self.paired and sampling.pasted_fraction:
+            raise ValueError("sampling.pasted_fraction is not supported for PatchDiff pairs")
         self.pools = pools
         self.sampling = sampling
         self.augment = augment
@@ -688,8 +719,11 @@ class PatchBatches:
             image = _resize(negative[ny : ny + side_n, nx : nx + side_n], s).copy()
             sources = self.pools.negative_sources
             if (not sources or sources[n] != "scenes") and rng.random() < self.sampling.grey:
-                rails = self.pools.images[i][window][self.pools.masks[i][window] > 0]
+                rails = self.pools.images[i][window][..., :3][self.pools.masks[i][window] > 0]
                 image = greyed(image, rails, rng)
+            if self.paired:
+                reconstruction = _resize(self.pools.images[i][window][..., 3:], s)
+                image = np.concatenate([image, reconstruction], axis=-1)
             target = np.zeros((s, s), np.uint8)
         else:
             image = _resize(self.pools.images[i][window], s).copy()
@@ -721,6 +755,8 @@ class PatchBatches:
         loss_mask = loss_mask.astype(np.uint8)
         if rng.random() < self.augment.flip:
             image, target, loss_mask = image[:, ::-1], target[:, ::-1], loss_mask[:, ::-1]
+        if self.paired:
+            return photometric_pair(image, rng, self.augment), target, loss_mask
         return photometric(image, rng, self.augment), target, loss_mask
 
     def __call__(self, step: int) -> SegmentationBatch:
@@ -732,6 +768,72 @@ class PatchBatches:
             images=torch.from_numpy(np.stack(images)),
             target=torch.from_numpy(np.ascontiguousarray(np.stack(targets))),
             loss_mask=torch.from_numpy(np.ascontiguousarray(np.stack(masks)).astype(bool)),
+        )
+
+
+@dataclass(frozen=True)
+class ReconstructionBatch:
+    """One auto-encoder batch.
+
+    Attributes:
+        images: (B, s, s, 3) uint8 RGB tensor, input and target alike.
+        rail_mask: (B, s, s) uint8 tensor {0, 1}, the condition of the discriminator.
+    """
+
+    images: torch.Tensor
+    rail_mask: torch.Tensor
+
+
+class ReconstructionBatches:
+    """``batches(step) -> ReconstructionBatch``: windows of obstacle-free rail crops.
+
+    A window of side ``sub_crop`` x (1 ± scale_jitter) anywhere in a crop (the AE reconstructs the
+    whole image, not only the rails), resized to ``sub_crop``, flipped and photometrically
+    jittered like the local detector's samples, so neither learns the world's palette.
+    """
+
+    def __init__(
+        self,
+        images: np.ndarray,
+        masks: np.ndarray,
+        sampling: ReconstructionSamplingConfig,
+        augment: AugmentConfig,
+        batch_size: int,
+        seed: int,
+    ) -> None:
+        if len(images) == 0:
+            raise ValueError("ReconstructionBatches needs at least one crop")
+        if sampling.sub_crop > images.shape[1] * (1 + sampling.scale_jitter):
+            raise ValueError(f"sampling.sub_crop {sampling.sub_crop} exceeds the crop side")
+        self.images = images
+        self.masks = masks
+        self.sampling = sampling
+        self.augment = augment
+        self.batch_size = batch_size
+        self.seed = seed
+
+    def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """One (image (s, s, 3) uint8, rail mask (s, s) uint8) pair."""
+        s = self.sampling.sub_crop
+        i = int(rng.integers(len(self.images)))
+        jitter = np.log1p(self.sampling.scale_jitter)
+        side = round(s * np.exp(rng.uniform(-jitter, jitter)))
+        side = int(np.clip(side, 8, self.images.shape[1]))
+        top = int(rng.integers(0, self.images.shape[1] - side + 1))
+        left = int(rng.integers(0, self.images.shape[2] - side + 1))
+        window = (slice(top, top + side), slice(left, left + side))
+        image = _resize(self.images[i][window], s)
+        rails = _resize((self.masks[i][window] > 0).astype(np.uint8), s, nearest=True)
+        if rng.random() < self.augment.flip:
+            image, rails = image[:, ::-1], rails[:, ::-1]
+        return photometric(np.ascontiguousarray(image), rng, self.augment), rails
+
+    def __call__(self, step: int) -> ReconstructionBatch:
+        rng = step_rng(self.seed, step)
+        images, rails = zip(*(self.sample(rng) for _ in range(self.batch_size)), strict=True)
+        return ReconstructionBatch(
+            images=torch.from_numpy(np.stack(images)),
+            rail_mask=torch.from_numpy(np.ascontiguousarray(np.stack(rails))),
         )
 
 

@@ -12,7 +12,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -150,10 +150,13 @@ def train_recipe(
 
     torch.set_num_threads(recipe.train.threads)
     began = time.perf_counter()
-    if recipe.recipe.kind == "patchclass":
-        model, card = train_patchclass(recipe, run_dir, sink, options, validation)
-    else:
-        model, card = train_railmask(recipe, run_dir, sink, options, validation)
+    trainers = {
+        "patchclass": train_patchclass,
+        "railmask": train_railmask,
+        "autoencoder": train_autoencoder,
+        "patchdiff": train_patchdiff,
+    }
+    model, card = trainers[recipe.recipe.kind](recipe, run_dir, sink, options, validation)
     card = {
         "name": out_path.stem,
         "recipe": recipe_reference,
@@ -165,7 +168,10 @@ def train_recipe(
         **(extra_card or {}),
         "total_time_s": round(time.perf_counter() - began, 1),
     }
-    save_weights(model, card, out_path)
+    # The auto-encoders are 3.3 M parameters: stored at half precision to keep the shipped set
+    # small (their metrics were measured on the rounded model, see train_autoencoder).
+    storage = "float16" if recipe.recipe.kind == "autoencoder" else "float32"
+    save_weights(model, card, out_path, storage=storage)
     sink({"phase": "done", "message": f"wrote {out_path} and {out_path.with_suffix('.json').name}"})
     return card
 
@@ -304,19 +310,24 @@ def _throughput(result, batch_size: int, side: int, precision: str) -> dict[str,
 
 
 def validate_local(model, recipe, run_dir: Path, sink) -> tuple[dict, dict | None]:
-    """FishyRails validation (seed disjoint from training) -> metrics and default (K, θ).
+    """FishyRails validation (seed disjoint from training) -> metrics and default (K, θ)."""
+    from core.detect.pipeline import LocalDetector
 
-    Integration point: `core.data.synth.write_fishy`, `core.detect.pipeline.LocalDetector`,
-    `core.evaluate.evaluate_folder` / `best_setting` (other engineers' modules). If any is
-    missing, training still succeeds and the card says why it has no metrics.
+    detector = LocalDetector(model.eval(), {"model": getattr(model, "model_name", "")})
+    return validate_detector(detector, recipe, run_dir, sink)
+
+
+def validate_detector(
+    detector, recipe, run_dir: Path, sink, report_name: str = "val_report.json"
+) -> tuple[dict, dict | None]:
+    """Any detector on the recipe's FishyRails validation set -> metrics and default (K, θ).
+
+    The set (``data.val_fishy`` crops, ``data.val_seed``, ``data.crop_scale``) is generated once
+    and cached; its seed is disjoint from every training seed. The full report goes to
+    ``run_dir / report_name``.
     """
-    try:
-        from core.data.synth import write_fishy
-        from core.detect.pipeline import LocalDetector
-        from core.evaluate import CARD_METRIC_KEYS, best_setting, evaluate_folder
-    except ImportError as err:
-        sink({"phase": "eval", "message": f"validation skipped: {err}"})
-        return {"fishy_val": {"skipped": f"missing module: {err}"}}, None
+    from core.data.synth import write_fishy
+    from core.evaluate import CARD_METRIC_KEYS, best_setting, evaluate_folder
     from core.train.data import _is_complete, _mark_complete, cache_dir
 
     data = recipe.data
@@ -328,8 +339,7 @@ def validate_local(model, recipe, run_dir: Path, sink) -> tuple[dict, dict | Non
         sink({"phase": "eval", "message": f"writing {data.val_fishy} FishyRails validation crops"})
         write_fishy(folder / "set", data.val_fishy, data.val_seed, crop_scale=data.crop_scale)
         _mark_complete(folder, key)
-    sink({"phase": "eval", "message": "evaluating on the validation set"})
-    detector = LocalDetector(model.eval(), {"model": getattr(model, "model_name", "")})
+    sink({"phase": "eval", "message": f"evaluating {detector.name or 'the detector'}"})
     report = evaluate_folder(
         detector,
         folder / "set",
@@ -340,8 +350,184 @@ def validate_local(model, recipe, run_dir: Path, sink) -> tuple[dict, dict | Non
     kernel, threshold = best_setting(report)
     summary = {k: report.get(k) for k in CARD_METRIC_KEYS}
     metrics = {"fishy_val": {"seed": data.val_seed, **summary}}
-    (run_dir / "val_report.json").write_text(json.dumps(report, indent=2), encoding="utf-8")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / report_name).write_text(json.dumps(report, indent=2), encoding="utf-8")
     return metrics, {"density_kernel": int(kernel), "threshold": float(threshold)}
+
+
+def train_autoencoder(
+    recipe, run_dir: Path, sink, options: TrainOptions, validation: Validation | None = None
+) -> tuple[Any, dict[str, Any]]:
+    """Train an auto-encoder (seed §5) on obstacle-free rail crops.
+
+    With ``loss.gan`` its conditional discriminator trains too (and is not shipped). The card's
+    ``error_maps`` hold the plain reconstruction-error detectors' validation metrics and default
+    (K, θ).
+    """
+    import torch
+
+    from core.io.weights import round_to_float16
+    from core.models import create_model
+    from core.train.data import ReconstructionBatches, prepare_patch_pools
+    from core.train.steps import ReconstructionStep, make_optimizer
+
+    train, loss = recipe.train, recipe.loss
+    pools = prepare_patch_pools(recipe.data, progress=sink)
+    model = _build_model(recipe, recipe.recipe.seed)
+    discriminator = discriminator_optimizer = None
+    if loss.gan:
+        torch.manual_seed(recipe.recipe.seed + 1)  # its own init draw, after the generator's
+        discriminator = create_model("discriminator", in_channels=4 if loss.conditional else 3)
+        discriminator_optimizer = make_optimizer(
+            discriminator.parameters(),
+            "adamw",
+            lr=loss.discriminator_lr,
+            momentum=loss.discriminator_beta1,
+            weight_decay=train.weight_decay,
+        )
+    step = ReconstructionStep(
+        model,
+        _optimizer(model, train),
+        loss,
+        discriminator=discriminator,
+        discriminator_optimizer=discriminator_optimizer,
+    )
+    batches = ReconstructionBatches(
+        pools.images,
+        pools.masks,
+        recipe.sampling,
+        recipe.augment,
+        train.batch_size,
+        recipe.recipe.seed,
+    )
+    result = _fit(recipe, step, batches, run_dir, sink, options)
+    model = round_to_float16(step.autoencoder.eval())  # what is stored is what is validated
+    description = {k: v for k, v in pools.description.items() if k not in ("negatives", "objects")}
+    card: dict[str, Any] = {
+        "data": {**description, "sub_crop": recipe.sampling.sub_crop},
+        "segmentation_branch": "dropped (the seed's was never trained, w_seg = 0; spec §5.1 (a))",
+        "train_time_s": round(result.train_time_s, 1),
+        "train_final": result.final_metrics,
+        "throughput": _throughput(result, train.batch_size, recipe.sampling.sub_crop, "float32"),
+        "metrics": {},
+    }
+    if options.evaluate:
+        card.update(validate_autoencoder(model, recipe, run_dir, sink))
+    return model, card
+
+
+def validate_autoencoder(model, recipe, run_dir: Path, sink) -> dict[str, Any]:
+    """The card's ``error_maps`` and ``metrics``: the AE's reconstruction error as a detector.
+
+    The paper's rows: |x - x̂| for the MSE-trained, 1 - SSIM for the SSIM-trained auto-encoder
+    (and |x - x̂| for the GAN ones); one reconstruction pass of the validation set each.
+    """
+    from core.detect.reconstruction import ReconstructionErrorDetector
+
+    loss = recipe.loss
+    kinds = ("ssim",) if loss.ssim and not loss.mse else ("abs",)
+    error_maps = {}
+    for kind in kinds:
+        name = f"{recipe.recipe.name}:{kind}"
+        detector = ReconstructionErrorDetector(model, kind, {"model": "autoencoder"}, name=name)
+        metrics, localise = validate_detector(
+            detector, recipe, run_dir, sink, report_name=f"val_report_{kind}.json"
+        )
+        error_maps[kind] = {"metrics": metrics, "localise": localise}
+    metrics = {f"{kind}_error": entry["metrics"]["fishy_val"] for kind, entry in error_maps.items()}
+    return {"error_maps": error_maps, "metrics": metrics}
+
+
+def reconstruction_pools(pools, autoencoder_name: str, objects: int, sink):
+    """`pools` with each rail crop (and the first `objects` object crops) beside its reconstruction.
+
+    The result has 6-channel images (image ‖ uint8 reconstruction) for PatchDiff. The
+    reconstructions are cached by the auto-encoder's sha256 and the crops they come from.
+    """
+    import hashlib
+
+    import numpy as np
+
+    from core.detect.reconstruction import reconstruct_batch
+    from core.io.images import write_npy
+    from core.io.weights import load_weights
+    from core.train.data import _is_complete, _mark_complete, cache_dir
+
+    loaded = load_weights(autoencoder_name)
+    objects = min(objects, len(pools.object_images))
+    crops = np.concatenate([pools.images, pools.object_images[:objects]])
+    digest = hashlib.sha256(crops.tobytes()).hexdigest()[:16]
+    key = {"autoencoder_sha256": loaded.card["sha256"], "crops_sha256": digest, "n": len(crops)}
+    folder = cache_dir("reconstructions", key)
+    path = folder / "reconstructions.npy"
+    if not _is_complete(folder):
+        folder.mkdir(parents=True, exist_ok=True)
+        sink(
+            {"phase": "data", "message": f"reconstructing {len(crops)} crops ({autoencoder_name})"}
+        )
+        parts = []
+        for start in range(0, len(crops), 16):
+            parts.append(reconstruct_batch(loaded.model, crops[start : start + 16]))
+            sink({"phase": "data", "done": start + len(parts[-1]), "total": len(crops)})
+        write_npy(path, np.concatenate(parts))
+        _mark_complete(folder, key)
+    reconstructions = np.load(path, allow_pickle=False)
+    n = len(pools.images)
+    return replace(
+        pools,
+        images=np.concatenate([pools.images, reconstructions[:n]], axis=-1),
+        object_images=np.concatenate([pools.object_images[:objects], reconstructions[n:]], axis=-1),
+        object_masks=pools.object_masks[:objects],
+        description={
+            **pools.description,
+            "reconstructions": f"{len(crops)} uint8 reconstructions by {autoencoder_name} "
+            f"(sha256 {loaded.card['sha256'][:12]}...)",
+        },
+    ), loaded
+
+
+def train_patchdiff(
+    recipe, run_dir: Path, sink, options: TrainOptions, validation: Validation | None = None
+) -> tuple[Any, dict[str, Any]]:
+    """Train PatchDiff (seed §3.5, §4.1) against one auto-encoder's uint8 reconstructions."""
+    from core.detect.reconstruction import PatchDiffDetector
+    from core.train.data import PatchBatches, prepare_patch_pools
+    from core.train.steps import PatchClassStep
+
+    train = recipe.train
+    source = recipe.reconstruction
+    pools = prepare_patch_pools(recipe.data, progress=sink)
+    pools, autoencoder = reconstruction_pools(pools, source.autoencoder, source.objects, sink)
+    model = _build_model(recipe, recipe.recipe.seed)
+    step = PatchClassStep(model, _optimizer(model, train), precision=train.precision)
+    batches = PatchBatches(
+        pools, recipe.sampling, recipe.augment, train.batch_size, recipe.recipe.seed
+    )
+    result = _fit(recipe, step, batches, run_dir, sink, options)
+    card: dict[str, Any] = {
+        "autoencoder": source.autoencoder,
+        "autoencoder_sha256": autoencoder.card["sha256"],
+        "data": {**pools.description, "sub_crop": recipe.sampling.sub_crop},
+        "train_time_s": round(result.train_time_s, 1),
+        "train_final": result.final_metrics,
+        "throughput": _throughput(
+            result, train.batch_size, recipe.sampling.sub_crop, step.precision
+        ),
+        "metrics": {},
+    }
+    if options.evaluate:
+        if validation is None:
+            card_stub = {"model": recipe.model.name}
+            detector = PatchDiffDetector(
+                model.eval(), autoencoder.model, card_stub, name=recipe.recipe.name
+            )
+            metrics, localise = validate_detector(detector, recipe, run_dir, sink)
+        else:
+            metrics, localise = validation(model)
+        card["metrics"] = metrics
+        if localise is not None:
+            card["localise"] = localise
+    return model, card
 
 
 def train_railmask(

@@ -197,3 +197,112 @@ def time_patchclass_steps(
         "step_min_s": min(times),
         "images_per_s": batch_size / median,
     }
+
+
+class ReconstructionStep:
+    """One auto-encoder update on a `core.train.data.ReconstructionBatch` (seed spec §5.3).
+
+    With a GAN term, the conditional discriminator is updated first on the real batch and on the
+    (detached) reconstruction, then the generator on the weighted sum of its terms against the
+    updated discriminator. Unlike the seed, one generator forward serves both updates (the seed ran
+    two, updating the BN statistics twice per step).
+
+    ``model`` is a ``ModuleDict`` holding ``autoencoder`` (and ``discriminator``), so the loop's
+    checkpoint holds both; the weights file keeps the auto-encoder only.
+
+    Args:
+        autoencoder: normalised RGB -> tanh RGB.
+        optimizer: the auto-encoder's.
+        loss: a `core.config.ReconstructionLossConfig` (weights and GAN settings).
+        discriminator: needed when ``loss.gan > 0``.
+        discriminator_optimizer: its optimiser.
+
+    The histogram losses' pixel subsets come from torch's global generator, which the loop seeds
+    and checkpoints, so a resumed run draws what an uninterrupted one would.
+
+    Shapes (of the batch):
+        images: (B, s, s, 3) uint8; rail_mask: (B, s, s) uint8 {0, 1}.
+    """
+
+    def __init__(
+        self,
+        autoencoder: nn.Module,
+        optimizer: torch.optim.Optimizer,
+        loss,
+        *,
+        discriminator: nn.Module | None = None,
+        discriminator_optimizer: torch.optim.Optimizer | None = None,
+    ) -> None:
+        if loss.gan > 0 and (discriminator is None or discriminator_optimizer is None):
+            raise ValueError("a GAN loss needs a discriminator and its optimiser")
+        modules = {"autoencoder": autoencoder}
+        self.optimizers = [optimizer]
+        if loss.gan > 0:
+            modules["discriminator"] = discriminator
+            self.optimizers.append(discriminator_optimizer)
+        self.model = nn.ModuleDict(modules)
+        self.autoencoder = autoencoder
+        self.discriminator = discriminator if loss.gan > 0 else None
+        self.optimizer = optimizer
+        self.discriminator_optimizer = discriminator_optimizer
+        self.loss = loss
+
+    def _critic_input(self, image: torch.Tensor, rail_mask: torch.Tensor) -> torch.Tensor:
+        if not self.loss.conditional:
+            return image
+        return torch.cat([image, rail_mask[:, None].float()], dim=1)
+
+    def __call__(self, batch) -> dict[str, float]:
+        from core.losses.reconstruction import (
+            discriminator_loss,
+            emd_loss,
+            generator_adversarial_loss,
+            mse_loss,
+            mutual_information_loss,
+            ssim_loss,
+        )
+
+        weights = self.loss
+        x = preprocess(batch.images)
+        target = batch.images.permute(0, 3, 1, 2).float() / 127.5 - 1.0  # [-1, 1], tanh space
+        output = self.autoencoder(x)
+        metrics: dict[str, float] = {}
+        if self.discriminator is not None:
+            real = self.discriminator(self._critic_input(target, batch.rail_mask))
+            fake = self.discriminator(self._critic_input(output.detach(), batch.rail_mask))
+            d_loss = weights.gan * discriminator_loss(real, fake, real_label=weights.real_label)
+            self.discriminator_optimizer.zero_grad(set_to_none=True)
+            d_loss.backward()
+            self.discriminator_optimizer.step()
+            metrics["d_loss"] = float(d_loss.detach())
+            metrics["d_real"] = float(torch.sigmoid(real).mean())
+            metrics["d_fake"] = float(torch.sigmoid(fake).mean())
+        pixels = weights.hist_pixels or None
+        terms: dict[str, torch.Tensor] = {}
+        if weights.mse:
+            terms["mse"] = weights.mse * mse_loss(output, target)
+        if weights.ssim:
+            terms["ssim"] = weights.ssim * ssim_loss(output, target)
+        if self.discriminator is not None:
+            fooled = self.discriminator(self._critic_input(output, batch.rail_mask))
+            terms["adv"] = weights.gan * generator_adversarial_loss(fooled)
+        if weights.emd:
+            terms["emd"] = weights.emd * emd_loss(
+                output, target, bins=weights.hist_bins, max_pixels=pixels
+            )
+        if weights.mi:
+            terms["mi"] = weights.mi * mutual_information_loss(
+                output, target, bins=weights.hist_bins, max_pixels=pixels
+            )
+        loss = sum(terms.values())
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        if self.discriminator is not None:
+            # The generator's backward also filled the discriminator's grads; they are not used.
+            self.discriminator_optimizer.zero_grad(set_to_none=True)
+        with torch.no_grad():
+            metrics["loss"] = float(loss)
+            metrics.update({name: float(value) for name, value in terms.items()})
+            metrics["l1_rgb"] = float((output - target).abs().mean()) / 2  # in [0, 1] RGB units
+        return metrics

@@ -104,3 +104,40 @@ def test_load_recipe_names_the_file(tmp_path):
     path.write_text("[recipe\n")
     with pytest.raises(ValueError, match="invalid TOML"):
         load_recipe(path)
+
+
+def test_global_recipe_kinds_parse_with_their_sections():
+    from core.config import AutoEncoderRecipe, PatchDiffRecipe, parse_recipe
+
+    ae = parse_recipe(
+        {
+            "recipe": {"name": "ae", "kind": "autoencoder"},
+            "model": {"name": "autoencoder"},
+            "loss": {"mse": 1.0, "gan": 0.1},
+        }
+    )
+    assert isinstance(ae, AutoEncoderRecipe)
+    assert ae.loss.real_label == 0.9 and ae.loss.conditional and ae.sampling.sub_crop == 128
+    diff = parse_recipe(
+        {
+            "recipe": {"name": "pd", "kind": "patchdiff"},
+            "model": {"name": "patchclass_k21", "overrides": {"in_channels": 6}},
+            "reconstruction": {"autoencoder": "ae_gan_hist"},
+        },
+        ["reconstruction.objects=10"],
+    )
+    assert isinstance(diff, PatchDiffRecipe) and diff.reconstruction.objects == 10
+
+
+def test_global_recipe_values_are_checked():
+    from core.config import parse_recipe
+
+    base = {"recipe": {"name": "ae", "kind": "autoencoder"}, "model": {"name": "autoencoder"}}
+    with pytest.raises(ValueError, match="at least one"):
+        parse_recipe({**base, "loss": {}})
+    with pytest.raises(ValueError, match="real_label"):
+        parse_recipe({**base, "loss": {"gan": 1.0, "real_label": 1.5}})
+    with pytest.raises(ValueError, match="multiple of 32"):
+        parse_recipe({**base, "loss": {"mse": 1.0}, "sampling": {"sub_crop": 100}})
+    with pytest.raises(ValueError, match="missing required key"):
+        parse_recipe(base)  # an auto-encoder recipe must say which losses it trains with

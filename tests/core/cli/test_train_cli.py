@@ -127,3 +127,27 @@ def test_train_with_real_generated_data(tmp_path, monkeypatch):
     assert card["data"]["objects"].startswith("2 rail crops with a pasted procedural obstacle")
     assert card["metrics"]["fishy_val"]["n"] == 4
     assert set(card["localise"]) == {"density_kernel", "threshold"}
+
+
+def test_train_autoencoder_then_patchdiff_against_it(tmp_path, no_generation):
+    ae_out = tmp_path / "ae.safetensors"
+    ae_args = ["train", "weights_recipes/ae_gan_hist.toml", "train.steps=2", "train.batch_size=2"]
+    ae_args += ["train.log_every=1", "sampling.sub_crop=32", "model.overrides={width = 4}"]
+    ae_args += ["loss.hist_bins=16", 'train.init_weights=""', "--out", str(ae_out)]
+    ae_args += ["--run-dir", str(tmp_path / "run_ae"), "--no-eval", "--quiet"]
+    assert main(ae_args) == 0
+    ae = load_weights(ae_out)
+    assert ae.card["model"] == "autoencoder" and ae.card["storage_dtype"] == "float16"
+    assert {"d_loss", "adv", "emd", "mi", "mse"} <= set(ae.card["train_final"])
+    assert ae_out.stat().st_size < 0.6 * sum(p.numel() for p in ae.model.parameters()) * 4
+    pd_out = tmp_path / "pd.safetensors"
+    pd_args = ["train", "weights_recipes/patchdiff_gan_hist.toml", *TINY]
+    pd_args += [f"reconstruction.autoencoder={ae_out}", "reconstruction.objects=1"]
+    pd_args += ["--out", str(pd_out), "--run-dir", str(tmp_path / "run_pd"), "--no-eval", "--quiet"]
+    assert main(pd_args) == 0
+    pd = load_weights(pd_out)
+    assert (
+        pd.card["autoencoder"] == str(ae_out) and pd.card["autoencoder_sha256"] == ae.card["sha256"]
+    )
+    assert pd.card["model_config"]["in_channels"] == 6
+    assert "reconstructions" in pd.card["data"]

@@ -121,3 +121,23 @@ def test_user_weights_are_listed_and_found_after_the_shipped(monkeypatch, tmp_pa
     assert resolve_weights("tiny") == shipped / "tiny.safetensors"
     assert resolve_weights("my_line") == user / "my_line.safetensors"
     assert weights.is_shipped("tiny") and not weights.is_shipped("my_line")
+
+
+def test_float16_storage_halves_the_file_and_loads_into_float32(tmp_path):
+    import torch
+
+    from core.io.weights import load_weights, round_to_float16, save_weights
+    from core.models import create_model
+
+    torch.manual_seed(0)
+    model = create_model("autoencoder", width=8).eval()
+    round_to_float16(model)
+    full = save_weights(model, {}, tmp_path / "full.safetensors")
+    half = save_weights(model, {}, tmp_path / "half.safetensors", storage="float16")
+    assert half.stat().st_size < 0.55 * full.stat().st_size
+    loaded = load_weights(half)
+    assert loaded.card["storage_dtype"] == "float16"
+    for (name, a), b in zip(
+        model.state_dict().items(), loaded.model.state_dict().values(), strict=True
+    ):
+        assert b.dtype == a.dtype and torch.equal(a, b), name  # rounded first: nothing lost

@@ -1,0 +1,117 @@
+"""`python -m core reconstruct`: write an auto-encoder's obstacle-free reconstructions as PNG.
+
+``--weights`` names an auto-encoder (``ae_gan_hist``) or a detector that uses one
+(``patchdiff_gan_hist``, ``ae_mse_error``). Each NAME.<ext> gives ``OUT/NAME_reconstruction.png``
+at the image's own size (sides padded to a multiple of 32 for the network and cropped back). With
+several ``--weights`` they go to ``OUT/WEIGHTS/NAME_reconstruction.png``, and ``--sheet`` puts the
+input and each reconstruction side by side, one row per image, in one PNG.
+The auto-encoders learnt 224 px crops along the track; a whole frame is out of their scale, so
+images larger than ``--max-side`` are refused (cut crops first, e.g. ``python -m core data``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DEFAULT_MAX_SIDE = 512
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "reconstruct",
+        help="write auto-encoder reconstructions as PNG",
+        description=__doc__.splitlines()[0],
+    )
+    parser.add_argument(
+        "--weights",
+        nargs="+",
+        default=["ae_gan_hist"],
+        help="auto-encoder(s), or detectors that use one (default ae_gan_hist)",
+    )
+    parser.add_argument(
+        "--sheet", type=Path, default=None, help="also write a side-by-side sheet PNG here"
+    )
+    parser.add_argument("--input", required=True, type=Path, help="an image or a folder of images")
+    parser.add_argument("--out", required=True, type=Path, help="output folder")
+    parser.add_argument(
+        "--max-side",
+        type=int,
+        default=DEFAULT_MAX_SIDE,
+        help=f"refuse images with a longer side, px (default {DEFAULT_MAX_SIDE})",
+    )
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)"
+    )
+    parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from core.cli.score import input_images, set_threads
+    from core.detect.reconstruction import load_autoencoder, reconstruct_batch
+    from core.io.images import ImageError, read_image, write_png
+
+    if args.max_side < 32:
+        raise ValueError(f"--max-side must be >= 32 px, got {args.max_side}")
+    set_threads(args)
+    images = input_images(args.input)
+    autoencoders = {name: load_autoencoder(name, device=args.device) for name in args.weights}
+    folders = {
+        name: args.out / name if len(autoencoders) > 1 else args.out for name in autoencoders
+    }
+    failed = 0
+    rows = []
+    for i, path in enumerate(images, start=1):
+        try:
+            image = read_image(path)
+        except ImageError as err:
+            print(f"skipped {path.name}: {err}", file=sys.stderr)
+            failed += 1
+            continue
+        if max(image.shape[:2]) > args.max_side:
+            print(
+                f"skipped {path.name}: {image.shape[1]}x{image.shape[0]} is larger than "
+                f"--max-side {args.max_side} (the auto-encoder reconstructs crops)",
+                file=sys.stderr,
+            )
+            failed += 1
+            continue
+        row = [(path.stem, image)]
+        for name, loaded in autoencoders.items():
+            reconstruction = reconstruct_batch(loaded.model, image[None], args.device)[0]
+            folders[name].mkdir(parents=True, exist_ok=True)
+            write_png(folders[name] / f"{path.stem}_reconstruction.png", reconstruction)
+            row.append((name, reconstruction))
+        rows.append(row)
+        print(f"[{i}/{len(images)}] {path.name}", file=sys.stderr)
+    if args.sheet is not None and rows:
+        _write_sheet(args.sheet, rows)
+    names = ", ".join(str(loaded.card.get("name")) for loaded in autoencoders.values())
+    print(f"wrote {len(rows)} reconstruction(s) each with {names} to {args.out}")
+    return 1 if failed else 0
+
+
+def _write_sheet(path: Path, rows: list[list[tuple[str, object]]]) -> None:
+    """One row per image: the input, then each auto-encoder's reconstruction (same-size images)."""
+    from core.compare import Panel, sheet_png
+    from core.io.images import write_bytes
+
+    shapes = {image.shape for row in rows for _, image in row}
+    if len(shapes) != 1:
+        raise ValueError("--sheet needs images of one size (e.g. a folder of 224 px crops)")
+    grid = [
+        [
+            Panel(
+                title,
+                "input" if c == 0 else "reconstruction",
+                "input" if c == 0 else "reconstruction",
+                image,
+            )
+            for c, (title, image) in enumerate(row)
+        ]
+        for row in rows
+    ]
+    write_bytes(path, sheet_png(grid))
+    print(f"wrote the sheet {path}", file=sys.stderr)

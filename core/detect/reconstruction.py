@@ -1,0 +1,302 @@
+"""Global detectors: an auto-encoder's obstacle-free reconstruction, compared with the image.
+
+Two kinds answer the same calls as `core.detect.pipeline.LocalDetector` (``score``,
+``score_crops``, ``localise``, ``default_kernel`` ...), so every command and page takes them by
+name:
+
+- `PatchDiffDetector` (the paper's global method, §III-B): a PatchClass network with 6 input
+  channels sees image ‖ reconstruction and says where they differ in meaning; the anomaly map is
+  its softmax channel 0, as for the local detector.
+- `ReconstructionErrorDetector` (the paper's "MSE AE" / "SSIM AE" baselines, seed §6.2): the map is
+  mean_c |x - x̂| or mean_c clamp(1 - SSIM_c(x, x̂), 0, 1), on the [0, 1] scale.
+
+The reconstruction is quantised to uint8 before it is compared, exactly as PatchDiff saw it in
+training (the seed trained on PNGs and tested on floats, §12.12).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Literal
+
+import numpy as np
+
+from core.detect.pipeline import LocalDetector, ScoreResult, _check_image, _check_mask
+from core.detect.tiling import TilingConfig
+
+ErrorKind = Literal["abs", "ssim"]
+# Detectors without weights of their own: name -> (auto-encoder weights, error map).
+ERROR_DETECTORS: dict[str, tuple[str, ErrorKind]] = {
+    "ae_mse_error": ("ae_mse", "abs"),
+    "ae_ssim_error": ("ae_ssim", "ssim"),
+}
+
+
+def reconstruct_batch(autoencoder: Any, crops: np.ndarray, device: str = "cpu") -> np.ndarray:
+    """Obstacle-free reconstructions of same-size crops, as uint8 RGB.
+
+    Sides that are not multiples of 32 are padded by reflection for the network and cropped back.
+
+    Args:
+        autoencoder: `core.models.autoencoder.AutoEncoder` in eval mode.
+        crops: (B, H, W, 3) uint8 RGB.
+        device: torch device of the auto-encoder.
+
+    Returns:
+        (B, H, W, 3) uint8: round((x̂ + 1) * 127.5), x̂ the tanh output.
+    """
+    import torch
+
+    from core.models import preprocess
+    from core.models.autoencoder import SIDE_MULTIPLE
+
+    batch = np.asarray(crops)
+    if batch.ndim != 4 or batch.shape[3] != 3 or batch.dtype != np.uint8:
+        raise ValueError(f"crops must be (B, H, W, 3) uint8, got {batch.shape} {batch.dtype}")
+    if getattr(autoencoder, "training", False):
+        raise ValueError("the auto-encoder is in training mode; call model.eval() first")
+    height, width = batch.shape[1:3]
+    pad_h, pad_w = -height % SIDE_MULTIPLE, -width % SIDE_MULTIPLE
+    if pad_h or pad_w:
+        mode = "reflect" if pad_h < height and pad_w < width else "edge"
+        batch = np.pad(batch, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode=mode)
+    with torch.inference_mode():
+        output = autoencoder(preprocess(batch, device=device)).float()
+        rgb = ((output + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8)
+    rgb = rgb.permute(0, 2, 3, 1).cpu().numpy()
+    return np.ascontiguousarray(rgb[:, :height, :width])
+
+
+def error_map(images: np.ndarray, reconstructions: np.ndarray, kind: ErrorKind) -> np.ndarray:
+    """The reconstruction-error anomaly maps of seed §6.2, in [0, 1].
+
+    Args:
+        images: (B, H, W, 3) uint8.
+        reconstructions: (B, H, W, 3) uint8.
+        kind: "abs": mean over RGB of |x - x̂| / 255 (the paper's "MSE AE" row); "ssim": mean over
+            RGB of clamp(1 - SSIM(x, x̂), 0, 1), 11 px Gaussian window, data range 1 ("SSIM AE").
+
+    Returns:
+        (B, H, W) float32 in [0, 1].
+    """
+    import torch
+
+    from core.losses.reconstruction import ssim_map
+
+    if images.shape != reconstructions.shape:
+        raise ValueError(f"shapes differ: {images.shape} vs {reconstructions.shape}")
+    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float() / 255.0
+    y = torch.from_numpy(np.ascontiguousarray(reconstructions)).permute(0, 3, 1, 2).float() / 255
+    if kind == "abs":
+        scores = (x - y).abs().mean(1)
+    elif kind == "ssim":
+        with torch.inference_mode():
+            scores = (1 - ssim_map(x, y, data_range=1.0)).clamp(0, 1).mean(1)
+    else:
+        raise ValueError(f"unknown error map {kind!r}; use abs or ssim")
+    return np.ascontiguousarray(scores.numpy(), dtype=np.float32)
+
+
+class _ReconstructingDetector(LocalDetector):
+    """What both global detectors share: the auto-encoder, and `score` keeping its output."""
+
+    autoencoder: Any
+
+    def reconstruct(self, crops: np.ndarray) -> np.ndarray:
+        """(B, H, W, 3) uint8 -> (B, H, W, 3) uint8 reconstructions (see `reconstruct_batch`)."""
+        step = self.tiling.batch_size
+        parts = [
+            reconstruct_batch(self.autoencoder, crops[i : i + step], self.device)
+            for i in range(0, len(crops), step)
+        ]
+        return np.concatenate(parts)
+
+    def compare(self, crops: np.ndarray, reconstructions: np.ndarray) -> np.ndarray:
+        """(B, H, W, 3) uint8 twice -> (B, H, W) float32 anomaly in [0, 1]."""
+        raise NotImplementedError
+
+    def score_batch(self, crops: np.ndarray) -> np.ndarray:
+        crops = np.asarray(crops)
+        return self.compare(crops, reconstruct_batch(self.autoencoder, crops, self.device))
+
+    def score_crops(self, images: np.ndarray) -> np.ndarray:
+        batch = np.asarray(images)
+        if batch.ndim != 4 or batch.shape[3] != 3 or batch.dtype != np.uint8:
+            raise ValueError(f"images must be (B, H, W, 3) uint8, got {batch.shape} {batch.dtype}")
+        step = self.tiling.batch_size
+        return np.concatenate(
+            [self.score_batch(batch[i : i + step]) for i in range(0, len(batch), step)]
+        )
+
+    def score(self, image, rail_mask=None, progress=None) -> ScoreResult:
+        """As `LocalDetector.score`; a crop-sized image also gets its ``reconstruction``."""
+        image = _check_image(image)
+        if not self.is_crop_sized(image.shape):
+            return super().score(image, rail_mask, progress)
+        if rail_mask is None:
+            from core.detect.pipeline import propose_rail_mask
+
+            proposer = str(self.card.get("proposer") or "railmask")
+            mask = _check_mask(propose_rail_mask(image, proposer), image.shape[:2])
+            source = "proposed"
+        else:
+            mask, source = _check_mask(rail_mask, image.shape[:2]), "given"
+        reconstruction = reconstruct_batch(self.autoencoder, image[None], self.device)
+        anomaly = self.compare(image[None], reconstruction)[0]
+        if progress is not None:
+            progress(1, 1)
+        coverage = np.ones(image.shape[:2], dtype=bool)
+        return ScoreResult(anomaly, coverage, mask, source, [], reconstruction=reconstruction[0])
+
+
+class PatchDiffDetector(_ReconstructingDetector):
+    """PatchDiff on image ‖ uint8 reconstruction (seed §7.2 ``patch6``).
+
+    Args:
+        model: PatchClass with ``in_channels = 6``, eval mode.
+        autoencoder: the auto-encoder it was trained against, eval mode.
+        card: PatchDiff's card (``localise``, ``autoencoder``).
+        name, tiling, device: as `LocalDetector`.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        autoencoder: Any,
+        card: dict[str, Any] | None = None,
+        *,
+        name: str = "",
+        tiling: TilingConfig | None = None,
+        device: str | None = None,
+    ) -> None:
+        if getattr(getattr(model, "config", None), "in_channels", 6) != 6:
+            raise ValueError("PatchDiff needs a network with 6 input channels")
+        super().__init__(model, card, name=name, tiling=tiling, device=device)
+        self.autoencoder = autoencoder
+
+    def compare(self, crops: np.ndarray, reconstructions: np.ndarray) -> np.ndarray:
+        import torch
+
+        from core.models import preprocess
+
+        if getattr(self.model, "training", False):
+            raise ValueError("the detector's model is in training mode; call model.eval() first")
+        pairs = np.concatenate([crops, reconstructions], axis=-1)
+        height, width = pairs.shape[1:3]
+        pad_h, pad_w = height % 2, width % 2  # the U-Net halves once; odd sides are padded
+        if pad_h or pad_w:
+            pairs = np.pad(pairs, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode="edge")
+        with torch.inference_mode():
+            logits = self.model(preprocess(pairs, device=self.device))
+            anomaly = torch.softmax(logits.float(), dim=1)[:, 0]
+        return np.ascontiguousarray(anomaly.cpu().numpy()[:, :height, :width], dtype=np.float32)
+
+
+class ReconstructionErrorDetector(_ReconstructingDetector):
+    """The plain reconstruction error as the anomaly map (seed §6.2; "ae_mse_error", ...).
+
+    Args:
+        autoencoder: eval mode.
+        kind: "abs" or "ssim" (see `error_map`).
+        card: a card whose ``localise`` holds this map's default (K_d, θ).
+        name, tiling, device: as `LocalDetector`.
+    """
+
+    def __init__(
+        self,
+        autoencoder: Any,
+        kind: ErrorKind,
+        card: dict[str, Any] | None = None,
+        *,
+        name: str = "",
+        tiling: TilingConfig | None = None,
+        device: str | None = None,
+    ) -> None:
+        if kind not in ("abs", "ssim"):
+            raise ValueError(f"unknown error map {kind!r}; use abs or ssim")
+        super().__init__(autoencoder, card, name=name, tiling=tiling, device=device)
+        self.autoencoder = autoencoder
+        self.kind = kind
+
+    @property
+    def receptive_field(self) -> int | None:
+        return None  # the error is per pixel (abs) or per 11 px window (ssim); no network K_p
+
+    def compare(self, crops: np.ndarray, reconstructions: np.ndarray) -> np.ndarray:
+        return error_map(crops, reconstructions, self.kind)
+
+
+def error_detector_card(autoencoder_card: dict[str, Any], name: str, kind: ErrorKind) -> dict:
+    """The card an error detector answers with: the AE's, with this map's metrics and (K, θ)."""
+    card = {key: value for key, value in autoencoder_card.items() if key not in ("localise",)}
+    errors = autoencoder_card.get("error_maps", {}).get(kind, {})
+    card.update({"name": name, "autoencoder": autoencoder_card.get("name"), "error_map": kind})
+    if "localise" in errors:
+        card["localise"] = errors["localise"]
+    card["metrics"] = errors.get("metrics", {})
+    return card
+
+
+def detector_from_weights(
+    name_or_path: str | os.PathLike,
+    *,
+    tiling: TilingConfig | None = None,
+    device: str = "cpu",
+) -> LocalDetector:
+    """Any detector by name or ``.safetensors`` path, built as its card says.
+
+    Local (``local_rf21``), PatchDiff (``patchdiff_gan_hist``: the card names its auto-encoder) or
+    an auto-encoder's reconstruction error (``ae_mse_error``, ``ae_ssim_error``).
+
+    Raises:
+        FileNotFoundError: no such weights (or the auto-encoder a PatchDiff card names).
+        WeightsError: bad weights or card.
+        ValueError: the weights are an auto-encoder, which reconstructs but does not score.
+    """
+    from core.io.weights import load_weights
+
+    text = os.fspath(name_or_path)
+    if text in ERROR_DETECTORS:
+        ae_name, kind = ERROR_DETECTORS[text]
+        loaded = load_weights(ae_name, device=device)
+        card = error_detector_card(loaded.card, text, kind)
+        return ReconstructionErrorDetector(
+            loaded.model, kind, card, name=text, tiling=tiling, device=device
+        )
+    loaded = load_weights(text, device=device)
+    card = loaded.card
+    if card.get("model") == "autoencoder":
+        raise ValueError(
+            f"{text!r} is an auto-encoder: it reconstructs (python -m core reconstruct) but does "
+            f"not score; its detectors are {', '.join(ERROR_DETECTORS)} and the patchdiff_* weights"
+        )
+    if card.get("autoencoder"):
+        autoencoder = load_weights(str(card["autoencoder"]), device=device).model
+        return PatchDiffDetector(
+            loaded.model, autoencoder, card, name=text, tiling=tiling, device=device
+        )
+    return LocalDetector(loaded.model, card, name=text, tiling=tiling, device=device)
+
+
+def load_autoencoder(name_or_path: str | os.PathLike, *, device: str = "cpu"):
+    """The auto-encoder behind a name, as `core.io.weights.LoadedWeights`.
+
+    An auto-encoder's own weights, or the one a PatchDiff or reconstruction-error detector uses.
+
+    Raises:
+        ValueError: the weights are neither an auto-encoder nor a global detector.
+    """
+    from core.io.weights import load_card, load_weights
+
+    text = os.fspath(name_or_path)
+    if text in ERROR_DETECTORS:
+        return load_weights(ERROR_DETECTORS[text][0], device=device)
+    card = load_card(text)
+    if card.get("model") == "autoencoder":
+        return load_weights(text, device=device)
+    if card.get("autoencoder"):
+        return load_weights(str(card["autoencoder"]), device=device)
+    raise ValueError(
+        f"{text!r} ({card.get('model')}) has no auto-encoder; use ae_mse, ae_ssim, ae_gan, "
+        "ae_gan_hist or a patchdiff_* / ae_*_error detector"
+    )
