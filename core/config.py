@@ -668,10 +668,15 @@ class PatchDiffSource:
         autoencoder: weights name (or ``.safetensors`` path) of the auto-encoder.
         objects: how many of the data's object crops are reconstructed and trained on (the
             reconstructions are computed once and cached; 0 = none, the seed's pairs only).
+        init_local: start from these local (3-channel) weights of the same K_p: their filters
+            on the image channels, zeros on the reconstruction channels, so training begins at
+            the local detector and learns what the reconstruction adds ("" = fresh init, as the
+            seed).
     """
 
     autoencoder: str
     objects: int = 600
+    init_local: str = ""
 
     def __post_init__(self) -> None:
         if self.objects < 0:

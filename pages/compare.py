@@ -10,7 +10,7 @@ st.caption(
     "say where image and reconstruction differ; the local method judges the image alone. Here "
     "they run on one image at one zoom, and one K and theta localise every map."
 )
-local = common.require_weights()
+local = common.require_weights(local_only=True)
 plan = compare.plan(local)
 
 st.subheader("1. Image")

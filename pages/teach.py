@@ -5,7 +5,7 @@ import streamlit as st
 from ui import cache, common, teach
 
 st.title("How the local detector works")
-weights = common.require_weights()
+weights = common.require_weights(local_only=True)
 names = cache.local_weight_names()
 teach.method_comparison(names)
 

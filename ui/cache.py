@@ -103,20 +103,37 @@ class DetectionViews:
 # Weights and models
 
 
-@st.cache_data(ttl=60, show_spinner=False)
-def local_weight_names() -> list[str]:
-    """Shipped local-detector weights (cards with a receptive field), sorted by K_p."""
+def _detector_cards() -> list[tuple[str, dict[str, Any]]]:
+    """(name, card) of every installed weights with a receptive field (local nets, PatchDiffs)."""
     from core.io.weights import list_weights, load_card
 
-    names = []
+    found = []
     for name in list_weights():
         try:
             card = load_card(name)
         except (FileNotFoundError, ValueError):
             continue  # a broken card must not take the picker down; loading it says why
         if card.get("receptive_field"):
-            names.append((int(card["receptive_field"]), name))
-    return [name for _, name in sorted(names)]
+            found.append((name, card))
+    return found
+
+
+@st.cache_data(ttl=60, show_spinner=False)
+def local_weight_names() -> list[str]:
+    """Local-detector weights (a receptive field, no auto-encoder), sorted by K_p."""
+    ranked = [
+        (int(card["receptive_field"]), name)
+        for name, card in _detector_cards()
+        if not card.get("autoencoder")
+    ]
+    return [name for _, name in sorted(ranked)]
+
+
+@st.cache_data(ttl=60, show_spinner=False)
+def detector_weight_names() -> list[str]:
+    """Every detector the sidebar offers: the local ones, then the global PatchDiffs."""
+    global_names = sorted(name for name, card in _detector_cards() if card.get("autoencoder"))
+    return local_weight_names() + global_names
 
 
 @st.cache_data(ttl=60, show_spinner=False)

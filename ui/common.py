@@ -119,7 +119,7 @@ def sidebar() -> str | None:
     with st.sidebar:
         st.header("RailSight")
         try:
-            names = cache.local_weight_names()
+            names = cache.detector_weight_names()
         except ImportError as err:
             st.error(f"The weights module is not installed yet ({err.name}).")
             return None
@@ -131,22 +131,29 @@ def sidebar() -> str | None:
             return None
         default = state.selected_weights(names)
         chosen = st.selectbox(
-            "Local detector weights",
+            "Detector weights",
             names,
             index=names.index(default) if default in names else 0,
             key=state.WEIGHTS,
             bind="query-params",
-            help="local_rfNN has receptive field K_p = NN px: the patch size the network sees "
-            "around each pixel (13 to 51 px; the paper's best is 21).",
+            help="local_rfNN: the local detector with receptive field K_p = NN px, the patch size "
+            "the network sees around each pixel (13 to 51 px; the paper's best is 21). "
+            "patchdiff_*: the global detector, comparing the image with an auto-encoder's "
+            "obstacle-free reconstruction (the Compare page shows them side by side).",
         )
         weights_card(chosen)
     return chosen
 
 
-def require_weights() -> str:
-    """The selected local weights; stops the page with a message when there are none."""
+def require_weights(*, local_only: bool = False) -> str:
+    """The detector chosen in the sidebar; stops the page with a message when there is none.
+
+    Args:
+        local_only: pages about the local method (Teach, the Compare page's local map) get the
+            chosen weights when they are local, else the default local ones.
+    """
     with user_errors("Could not list the weights"):
-        names = cache.local_weight_names()
+        names = cache.local_weight_names() if local_only else cache.detector_weight_names()
     chosen = state.selected_weights(names)
     if chosen is None:
         st.error("No local-detector weights are installed, so nothing can be scored yet.")

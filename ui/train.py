@@ -172,6 +172,7 @@ def _adapt_monitor() -> None:
     state.end_adaptation_job()
     state.set_adapted_weights(Path(job.report_path).stem)
     cache.local_weight_names.clear()  # the picker lists the new weights from now on
+    cache.detector_weight_names.clear()
     st.rerun()
 
 

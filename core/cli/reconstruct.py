@@ -31,7 +31,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="auto-encoder(s), or detectors that use one (default ae_gan_hist)",
     )
     parser.add_argument(
-        "--sheet", type=Path, default=None, help="also write a side-by-side sheet PNG here"
+        "--sheet",
+        type=Path,
+        default=None,
+        help="also write a side-by-side sheet here (.png, or .jpg for a smaller file)",
     )
     parser.add_argument("--input", required=True, type=Path, help="an image or a folder of images")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
@@ -95,8 +98,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_sheet(path: Path, rows: list[list[tuple[str, object]]]) -> None:
     """One row per image: the input, then each auto-encoder's reconstruction (same-size images)."""
-    from core.compare import Panel, sheet_png
-    from core.io.images import write_bytes
+    from core.compare import Panel, sheet, sheet_png
+    from core.io.images import write_bytes, write_jpeg
 
     shapes = {image.shape for row in rows for _, image in row}
     if len(shapes) != 1:
@@ -113,5 +116,8 @@ def _write_sheet(path: Path, rows: list[list[tuple[str, object]]]) -> None:
         ]
         for row in rows
     ]
-    write_bytes(path, sheet_png(grid))
+    if path.suffix.lower() in (".jpg", ".jpeg"):  # a tenth of the PNG's size, for docs
+        write_jpeg(path, sheet(grid), quality=90)
+    else:
+        write_bytes(path, sheet_png(grid))
     print(f"wrote the sheet {path}", file=sys.stderr)

@@ -499,6 +499,8 @@ def train_patchdiff(
     pools = prepare_patch_pools(recipe.data, progress=sink)
     pools, autoencoder = reconstruction_pools(pools, source.autoencoder, source.objects, sink)
     model = _build_model(recipe, recipe.recipe.seed)
+    if source.init_local:
+        init_from_local(model, source.init_local)
     step = PatchClassStep(model, _optimizer(model, train), precision=train.precision)
     batches = PatchBatches(
         pools, recipe.sampling, recipe.augment, train.batch_size, recipe.recipe.seed
@@ -507,6 +509,7 @@ def train_patchdiff(
     card: dict[str, Any] = {
         "autoencoder": source.autoencoder,
         "autoencoder_sha256": autoencoder.card["sha256"],
+        "init_local": source.init_local,
         "data": {**pools.description, "sub_crop": recipe.sampling.sub_crop},
         "train_time_s": round(result.train_time_s, 1),
         "train_final": result.final_metrics,
@@ -528,6 +531,39 @@ def train_patchdiff(
         if localise is not None:
             card["localise"] = localise
     return model, card
+
+
+def init_from_local(model, local_weights: str) -> None:
+    """Load 3-channel local weights into a 6-channel PatchDiff of the same K_p, in place.
+
+    Every tensor is copied, except the first convolution's: its image-channel filters are the
+    local detector's and its reconstruction-channel filters are zero, so the untrained PatchDiff
+    computes exactly the local detector's map.
+
+    Raises:
+        WeightsError: the local weights are another architecture.
+    """
+    import torch
+
+    from core.io.weights import WeightsError, load_weights
+
+    local = load_weights(local_weights).model
+    source, target = local.state_dict(), model.state_dict()
+    if set(source) != set(target):
+        raise WeightsError(f"{local_weights!r} is not the same network as this PatchDiff")
+    with torch.no_grad():
+        for name, tensor in target.items():
+            value = source[name]
+            if value.shape == tensor.shape:
+                tensor.copy_(value)
+            elif value.ndim == 4 and value.shape[1] * 2 == tensor.shape[1]:
+                tensor.zero_()
+                tensor[:, : value.shape[1]].copy_(value)
+            else:
+                raise WeightsError(
+                    f"{local_weights!r}: {name} is {tuple(value.shape)}, PatchDiff needs "
+                    f"{tuple(tensor.shape)}"
+                )
 
 
 def train_railmask(

@@ -275,8 +275,8 @@ class ReconstructionStep:
             d_loss.backward()
             self.discriminator_optimizer.step()
             metrics["d_loss"] = float(d_loss.detach())
-            metrics["d_real"] = float(torch.sigmoid(real).mean())
-            metrics["d_fake"] = float(torch.sigmoid(fake).mean())
+            metrics["d_real"] = float(torch.sigmoid(real.detach()).mean())
+            metrics["d_fake"] = float(torch.sigmoid(fake.detach()).mean())
         pixels = weights.hist_pixels or None
         terms: dict[str, torch.Tensor] = {}
         if weights.mse:

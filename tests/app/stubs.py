@@ -216,3 +216,24 @@ def write_line_frames(folder: Path, count: int = 6, size: tuple[int, int] = (480
         write_png(folder / f"frame{index:02d}.png", image)
         write_png(folder / f"frame{index:02d}_mask.png", mask)
     return folder
+
+
+def write_global_weights(folder: Path, *, patchdiff: bool = True) -> None:
+    """An untrained auto-encoder ``ae_test`` and a PatchDiff ``patchdiff_test`` compared with it."""
+    import torch
+
+    from core.io.weights import save_weights
+    from core.models import create_model
+
+    torch.manual_seed(0)
+    folder.mkdir(parents=True, exist_ok=True)
+    ae = create_model("autoencoder").eval()
+    save_weights(ae, {"model": "autoencoder"}, folder / "ae_test.safetensors")
+    if patchdiff:
+        net = create_model("patchclass_k21", in_channels=6).eval()
+        card = {
+            "model": "patchclass_k21",
+            "autoencoder": "ae_test",
+            "localise": {"density_kernel": 11, "threshold": 0.5},
+        }
+        save_weights(net, card, folder / "patchdiff_test.safetensors")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from stubs import write_stub_weights
+from stubs import write_global_weights, write_stub_weights
 
 from ui import cache
 
@@ -40,3 +40,15 @@ def test_score_is_cached_per_weights_version(app_env):
     assert np.array_equal(first.anomaly_map, again.anomaly_map)
     other = cache.score("local_rf13", image, mask)
     assert not np.array_equal(first.anomaly_map, other.anomaly_map)
+
+
+def test_the_sidebar_offers_patchdiffs_but_teach_keeps_the_local_detectors(app_env):
+    from core.io.weights import user_weights_dir
+
+    write_global_weights(user_weights_dir())
+    cache.local_weight_names.clear()
+    cache.detector_weight_names.clear()
+    assert "patchdiff_test" in cache.detector_weight_names()
+    assert "patchdiff_test" not in cache.local_weight_names()
+    assert "ae_test" not in cache.detector_weight_names()  # an auto-encoder is not a detector
+    assert set(cache.local_weight_names()) <= set(cache.detector_weight_names())

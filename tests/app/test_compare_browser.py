@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from browser import CHROMIUM, open_tab, serve_app, settle
-from stubs import fake_demo_frame, png_bytes
-from test_compare_page import write_global_weights
+from stubs import fake_demo_frame, png_bytes, write_global_weights
 
 pytestmark = [
     pytest.mark.browser,

@@ -10,6 +10,9 @@ from core.models import create_model, list_models
 RECIPES = sorted(WEIGHTS_DIR.glob("*.toml"))
 SHIPPED = sorted(WEIGHTS_DIR.glob("*.safetensors"))
 EXPECTED = {"local_rf13", "local_rf21", "local_rf29", "local_rf35", "local_rf51", "railmask"}
+EXPECTED |= {
+    f"{kind}_{loss}" for kind in ("ae", "patchdiff") for loss in ("mse", "ssim", "gan", "gan_hist")
+}
 
 
 def test_the_expected_recipes_exist():
@@ -22,7 +25,10 @@ def test_recipe_parses_strictly_and_names_a_model(path: Path):
     assert recipe.recipe.name == path.stem
     assert recipe.model.name in list_models()
     model = create_model(recipe.model.name, **recipe.model.overrides)
-    assert sum(p.numel() for p in model.parameters()) * 4 < 2_000_000  # float32 bytes < 2 MB
+    # Stored bytes: float32 (local nets, < 2 MB) or float16 (auto-encoders, < 8 MB each).
+    bytes_per_value = 2 if recipe.recipe.kind == "autoencoder" else 4
+    limit = 8_000_000 if recipe.recipe.kind == "autoencoder" else 2_000_000
+    assert sum(p.numel() for p in model.parameters()) * bytes_per_value < limit
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
@@ -31,8 +37,20 @@ def test_shipped_weights_have_card_recipe_and_current_config(path: Path):
     recipe_path = path.with_suffix(".toml")
     assert recipe_path.is_file(), f"{path.name} has no recipe"
     assert card["sha256"] == sha256_file(path)
-    assert path.stat().st_size < 2_000_000
+    assert path.stat().st_size < (8_000_000 if card["model"] == "autoencoder" else 2_000_000)
     resolved_now = to_dict(load_recipe(recipe_path, card.get("overrides", [])))
     assert json.loads(json.dumps(resolved_now)) == card["resolved_config"], (
         "the recipe's defaults changed since these weights were trained; retrain or update"
     )
+
+
+def test_everything_shipped_stays_under_40_mb():
+    # The budget for the whole shipped set (weights, cards, recipes).
+    assert sum(p.stat().st_size for p in WEIGHTS_DIR.iterdir() if p.is_file()) < 40_000_000
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_every_recipe_states_its_time_and_tolerance(path: Path):
+    text = path.with_suffix(".toml").read_text(encoding="utf-8")
+    if load_recipe(path.with_suffix(".toml")).recipe.kind in ("autoencoder", "patchdiff"):
+        assert "Tolerance:" in text and "min on 2 cores" in text

@@ -7,6 +7,13 @@ from core.models.registry import model_config
 
 torch.set_num_threads(1)
 ALL_MODELS = list_models()
+# Per-pixel two-class networks (the global models have their own tests: test_autoencoder.py).
+SEGMENTATION_MODELS = list_models("patchclass") + list_models("railmask")
+
+
+def _input(name: str, side: int = 32) -> torch.Tensor:
+    channels = 4 if name == "discriminator" else 3  # image + rail mask
+    return torch.randn(2, channels, side, side)
 
 
 def test_families_are_listed():
@@ -31,7 +38,7 @@ def test_unknown_override_is_a_value_error():
         create_model("patchclass_k21", colour="red")
 
 
-@pytest.mark.parametrize("name", ALL_MODELS)
+@pytest.mark.parametrize("name", SEGMENTATION_MODELS)
 @pytest.mark.parametrize("size", [(32, 48), (34, 30)])
 def test_forward_keeps_height_and_width(name, size):
     model = create_model(name).eval()
@@ -44,7 +51,7 @@ def test_forward_keeps_height_and_width(name, size):
 def test_backward_gives_finite_gradients(name):
     torch.manual_seed(0)
     model = create_model(name).train()
-    model(torch.randn(2, 3, 32, 32)).sum().backward()
+    model(_input(name)).sum().backward()
     grads = [p.grad for p in model.parameters()]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
     assert any(g.abs().sum() > 0 for g in grads)
@@ -54,7 +61,7 @@ def test_backward_gives_finite_gradients(name):
 def test_state_dict_round_trips_through_weights_files(name, tmp_path):
     torch.manual_seed(1)
     model = create_model(name).eval()
-    x = torch.randn(1, 3, 32, 32)
+    x = _input(name)
     path = save_weights(model, {"metrics": {}}, tmp_path / f"{name}.safetensors")
     loaded = load_weights(path)
     assert loaded.card["model"] == name

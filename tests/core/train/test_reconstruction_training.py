@@ -135,3 +135,22 @@ def test_patchdiff_negatives_pair_a_non_railway_image_with_the_crops_reconstruct
         PatchBatches(
             paired, PatchSamplingConfig(sub_crop=32, pasted_fraction=0.5), NO_AUGMENT, 2, 0
         )
+
+
+def test_a_patchdiff_started_from_local_weights_computes_the_local_map():
+    from core.io.weights import load_weights
+    from core.models import preprocess
+    from core.train.run import init_from_local
+
+    diff = create_model("patchclass_k21", in_channels=6).eval()
+    init_from_local(diff, "local_rf21")
+    local = load_weights("local_rf21").model
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (1, 32, 32, 3), dtype=np.uint8)
+    reconstruction = rng.integers(0, 256, (1, 32, 32, 3), dtype=np.uint8)  # ignored at first
+    with torch.no_grad():
+        expected = local(preprocess(image))
+        got = diff(preprocess(np.concatenate([image, reconstruction], axis=-1)))
+    assert torch.equal(expected, got)
+    with pytest.raises(ValueError, match="not the same network"):
+        init_from_local(create_model("patchclass_k29", in_channels=6), "local_rf21")
