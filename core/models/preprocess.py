@@ -40,7 +40,9 @@ def preprocess(
     if tensor.ndim == 3:
         tensor = tensor[None]
     if tensor.ndim != 4 or tensor.shape[-1] == 0 or tensor.shape[-1] % 3:
-        raise ValueError(f"expected (H, W, 3) or (B, H, W, 3) RGB, got shape {tuple(tensor.shape)}")
+        raise ValueError(
+            f"expected (H, W, 3k) or (B, H, W, 3k) RGB channels last, got {tuple(tensor.shape)}"
+        )
     if device is not None:
         tensor = tensor.to(device)
     k = tensor.shape[-1] // 3

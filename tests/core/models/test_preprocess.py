@@ -27,3 +27,16 @@ def test_batches_and_tensors_agree():
 def test_bad_inputs_are_refused(bad):
     with pytest.raises(ValueError):
         preprocess(bad)
+
+
+def test_stacked_images_are_normalised_triple_by_triple():
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (2, 8, 8, 3), dtype=np.uint8)
+    other = rng.integers(0, 256, (2, 8, 8, 3), dtype=np.uint8)
+    pair = preprocess(np.concatenate([image, other], axis=-1))  # PatchDiff's image ‖ reconstruction
+    assert pair.shape == (2, 6, 8, 8)
+    assert torch.equal(pair[:, :3], preprocess(image)) and torch.equal(
+        pair[:, 3:], preprocess(other)
+    )
+    with pytest.raises(ValueError, match="3k"):
+        preprocess(np.zeros((8, 8, 4), np.uint8))
