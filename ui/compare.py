@@ -15,24 +15,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 import streamlit as st
 
-from ui import cache, common
+from ui import cache, common, state
 from ui.cache import Picture
 
 if TYPE_CHECKING:
     from core.compare import ComparePlan, Comparison
-
-# Widget and container keys of this page (tests and the browser test find them by these).
-KERNEL = "compare_K"
-THRESHOLD = "compare_theta"
-CROP = "compare_crop"
-RECONSTRUCTION = "compare_reconstruction"
-VIEW = "compare_view"
-SWIPE = "compare_swipe"
-ANIMATE = "compare_animate"
-SHOW_RECONSTRUCTION = "compare_show_reconstruction"
-DOWNLOAD = "compare_download"
-CELL_PREFIX = "compare_cell"  # container of grid cell (r, c): f"{CELL_PREFIX}_{r}_{c}"
-SWIPE_VIEW = "compare_swipe_view"
 
 # The grid never uses fewer columns than this, so a small grid keeps the panels' zoom.
 MIN_COLUMNS = 4
@@ -105,7 +92,7 @@ def subject(picture: Picture, rail_mask: np.ndarray) -> Subject | None:
             f"Crop {i + 1} of {len(boxes)}: {boxes[i].width} px square at "
             f"({boxes[i].left}, {boxes[i].top})"
         ),
-        key=CROP,
+        key=state.COMPARE_CROP,
     )
     box = boxes[min(int(index or 0), len(boxes) - 1)]
     image, mask = cut_pair(picture.image, rail_mask, box)
@@ -159,7 +146,7 @@ def _controls(local: str | None) -> tuple[int, float]:
         75,
         min(default_kernel, 75),
         step=2,
-        key=KERNEL,
+        key=state.COMPARE_KERNEL,
         help="Side of the box filter that averages each anomaly map into its density rho.",
     )
     threshold = theta_col.slider(
@@ -168,7 +155,7 @@ def _controls(local: str | None) -> tuple[int, float]:
         0.99,
         default_threshold,
         step=0.01,
-        key=THRESHOLD,
+        key=state.COMPARE_THRESHOLD,
         help="An obstacle is reported where a map's density is strictly above theta.",
     )
     return int(kernel) | 1, float(threshold)
@@ -187,7 +174,7 @@ def side_by_side(chosen: ComparePlan, shown: Subject) -> None:
     for r, row in enumerate(views.rows):
         columns = st.columns(max(num_columns, MIN_COLUMNS))
         for c, (column, panel) in enumerate(zip(columns[:num_columns], row, strict=True)):
-            with column, st.container(key=f"{CELL_PREFIX}_{r}_{c}"):
+            with column, st.container(key=f"{state.COMPARE_CELL_PREFIX}_{r}_{c}"):
                 if panel.image is None:
                     st.info(f"**{panel.title or 'empty'}**: {panel.subtitle}")
                 else:
@@ -224,7 +211,7 @@ def sheet_download(views: Comparison, shown: Subject) -> None:
         file_name=f"{Path(shown.name).stem}_compare.png",
         mime="image/png",
         on_click="ignore",
-        key=DOWNLOAD,
+        key=state.COMPARE_DOWNLOAD,
         width="stretch",
     )
     st.caption(
@@ -243,18 +230,20 @@ def swipe_or_blink(chosen: ComparePlan, shown: Subject) -> None:
         st.info("Swipe and blink need a reconstruction: no auto-encoder is installed yet.")
         return
     pick_col, view_col = st.columns(2)
-    name = pick_col.selectbox("Reconstruction", chosen.autoencoders, key=RECONSTRUCTION)
-    view = view_col.radio("View", _VIEWS, horizontal=True, key=VIEW)
+    name = pick_col.selectbox(
+        "Reconstruction", chosen.autoencoders, key=state.COMPARE_RECONSTRUCTION
+    )
+    view = view_col.radio("View", _VIEWS, horizontal=True, key=state.COMPARE_VIEW)
     rebuilt = cache.reconstruction(name, shown.image)
     zoom = max(1, DETAIL_WIDTH_PX // shown.image.shape[1])
-    with st.container(key=SWIPE_VIEW):
+    with st.container(key=state.COMPARE_SWIPE_VIEW):
         if view == "Swipe":
             percent = st.slider(
                 "Swipe: share of the width showing the input (left)",
                 0,
                 100,
                 50,
-                key=SWIPE,
+                key=state.COMPARE_SWIPE,
                 format="%d %%",
             )
             composite = swipe(shown.image, rebuilt, percent / 100, divider_px=1)
@@ -263,13 +252,15 @@ def swipe_or_blink(chosen: ComparePlan, shown: Subject) -> None:
                 caption=f"Left {percent} %: the input; right: the {name} reconstruction.",
             )
             return
-        if st.toggle("Alternate automatically", value=True, key=ANIMATE):
+        if st.toggle("Alternate automatically", value=True, key=state.COMPARE_ANIMATE):
             st.image(
                 blink_gif(enlarge(shown.image, zoom), enlarge(rebuilt, zoom)),
                 caption=f"The input and the {name} reconstruction, alternating (GIF colours).",
             )
             return
-        show = st.toggle("Show the reconstruction", value=False, key=SHOW_RECONSTRUCTION)
+        show = st.toggle(
+            "Show the reconstruction", value=False, key=state.COMPARE_SHOW_RECONSTRUCTION
+        )
         st.image(
             enlarge(rebuilt if show else shown.image, zoom),
             caption=f"The {name} reconstruction." if show else "The input.",

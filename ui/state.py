@@ -55,6 +55,19 @@ JOB_DISMISS = "job_dismiss"
 EVAL_EARLIER = "eval_earlier"
 EVAL_OPEN = "eval_open"
 
+# The Compare page (widgets and containers; tests and the browser test find them by these).
+COMPARE_KERNEL = "compare_K"
+COMPARE_THRESHOLD = "compare_theta"
+COMPARE_CROP = "compare_crop"
+COMPARE_RECONSTRUCTION = "compare_reconstruction"
+COMPARE_VIEW = "compare_view"
+COMPARE_SWIPE = "compare_swipe"
+COMPARE_ANIMATE = "compare_animate"
+COMPARE_SHOW_RECONSTRUCTION = "compare_show_reconstruction"
+COMPARE_DOWNLOAD = "compare_download"
+COMPARE_CELL_PREFIX = "compare_cell"  # grid cell (r, c): f"{COMPARE_CELL_PREFIX}_{r}_{c}"
+COMPARE_SWIPE_VIEW = "compare_swipe_view"
+
 # App-owned values (not widgets).
 _EDITED_MASK = "_edited_mask"
 _CANVAS_REVISION = "_canvas_revision"
