@@ -15,6 +15,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from core.cli.score import add_compute_arguments
+
 DEFAULT_MAX_SIDE = 512
 
 
@@ -44,10 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_MAX_SIDE,
         help=f"refuse images with a longer side, px (default {DEFAULT_MAX_SIDE})",
     )
-    parser.add_argument(
-        "--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)"
-    )
-    parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    add_compute_arguments(parser)
     parser.set_defaults(func=run)
 
 

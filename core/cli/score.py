@@ -26,6 +26,11 @@ def add_weights_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="use a randomly initialised patchclass_k21 instead of --weights (timing, smoke tests)",
     )
+    add_compute_arguments(parser)
+
+
+def add_compute_arguments(parser: argparse.ArgumentParser) -> None:
+    """--threads / --device (read by `set_threads` and the model loaders)."""
     parser.add_argument(
         "--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)"
     )

@@ -336,15 +336,20 @@ class LocalDetector:
             ValueError: bad image or mask shape/dtype.
         """
         image = _check_image(image)
+        mask, source = self.rail_mask_for(image, rail_mask)
+        anomaly, coverage, boxes = self.anomaly_map(image, mask, progress)
+        return ScoreResult(anomaly, coverage, mask, source, boxes)
+
+    def rail_mask_for(
+        self, image: np.ndarray, rail_mask: np.ndarray | None
+    ) -> tuple[np.ndarray, MaskSource]:
+        """The given rail mask checked against the image, or one proposed: (mask, source)."""
         shape = image.shape[:2]
         if rail_mask is None:
             # An adapted detector may name the proposer adapted with it (`core adapt --railmask`).
             proposer = str((self.card or {}).get("proposer") or "railmask")
-            mask, source = _check_mask(propose_rail_mask(image, proposer), shape), "proposed"
-        else:
-            mask, source = _check_mask(rail_mask, shape), "given"
-        anomaly, coverage, boxes = self.anomaly_map(image, mask, progress)
-        return ScoreResult(anomaly, coverage, mask, source, boxes)
+            return _check_mask(propose_rail_mask(image, proposer), shape), "proposed"
+        return _check_mask(rail_mask, shape), "given"
 
     def localise(
         self,

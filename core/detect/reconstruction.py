@@ -21,7 +21,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from core.detect.pipeline import LocalDetector, ScoreResult, _check_image, _check_mask
+from core.detect.pipeline import LocalDetector, ScoreResult, _check_image
 from core.detect.tiling import TilingConfig
 
 ErrorKind = Literal["abs", "ssim"]
@@ -133,14 +133,7 @@ class _ReconstructingDetector(LocalDetector):
         image = _check_image(image)
         if not self.is_crop_sized(image.shape):
             return super().score(image, rail_mask, progress)
-        if rail_mask is None:
-            from core.detect.pipeline import propose_rail_mask
-
-            proposer = str(self.card.get("proposer") or "railmask")
-            mask = _check_mask(propose_rail_mask(image, proposer), image.shape[:2])
-            source = "proposed"
-        else:
-            mask, source = _check_mask(rail_mask, image.shape[:2]), "given"
+        mask, source = self.rail_mask_for(image, rail_mask)
         reconstruction = reconstruct_batch(self.autoencoder, image[None], self.device)
         anomaly = self.compare(image[None], reconstruction)[0]
         if progress is not None:

@@ -263,36 +263,54 @@ def train_patchclass(
     recipe, run_dir: Path, sink, options: TrainOptions, validation: Validation | None = None
 ) -> tuple[Any, dict[str, Any]]:
     """Train a local (PatchClass) net; validate on a held-out FishyRails set for (K, θ)."""
-    from core.train.data import PatchBatches, prepare_patch_pools
+    from core.train.data import prepare_patch_pools
+
+    pools = prepare_patch_pools(recipe.data, progress=sink)
+    model = _build_model(recipe, recipe.recipe.seed)
+    validate = validation or (lambda trained: validate_local(trained, recipe, run_dir, sink))
+    return model, _train_on_patches(recipe, pools, model, run_dir, sink, options, validate)
+
+
+def _train_on_patches(
+    recipe, pools, model, run_dir: Path, sink, options: TrainOptions, validate: Validation
+) -> dict[str, Any]:
+    """PatchClass and PatchDiff alike: masked CE on `PatchBatches` of `pools`, then `validate`.
+
+    Returns:
+        The card fields of the run (`_training_card`), with ``metrics`` and ``localise`` from
+        ``validate(model)`` when ``options.evaluate``.
+    """
+    from core.train.data import PatchBatches
     from core.train.steps import PatchClassStep
 
     train = recipe.train
-    pools = prepare_patch_pools(recipe.data, progress=sink)
-    model = _build_model(recipe, recipe.recipe.seed)
-    optimizer = _optimizer(model, train)
-    step = PatchClassStep(model, optimizer, precision=train.precision)
+    step = PatchClassStep(model, _optimizer(model, train), precision=train.precision)
     batches = PatchBatches(
         pools, recipe.sampling, recipe.augment, train.batch_size, recipe.recipe.seed
     )
     result = _fit(recipe, step, batches, run_dir, sink, options)
-    card: dict[str, Any] = {
-        "data": {**pools.description, "sub_crop": recipe.sampling.sub_crop},
-        "train_time_s": round(result.train_time_s, 1),
-        "train_final": result.final_metrics,
-        "throughput": _throughput(
-            result, train.batch_size, recipe.sampling.sub_crop, step.precision
-        ),
-        "metrics": {},
-    }
+    side = recipe.sampling.sub_crop
+    data = {**pools.description, "sub_crop": side}
+    card = _training_card(data, result, train.batch_size, side, step.precision)
     if options.evaluate:
-        if validation is None:
-            metrics, localise = validate_local(model, recipe, run_dir, sink)
-        else:
-            metrics, localise = validation(model)
+        metrics, localise = validate(model)
         card["metrics"] = metrics
         if localise is not None:
             card["localise"] = localise
-    return model, card
+    return card
+
+
+def _training_card(
+    data: dict[str, Any], result, batch_size: int, side: int, precision: str
+) -> dict[str, Any]:
+    """What every run's card says about its training; ``metrics`` is left for validation."""
+    return {
+        "data": data,
+        "train_time_s": round(result.train_time_s, 1),
+        "train_final": result.final_metrics,
+        "throughput": _throughput(result, batch_size, side, precision),
+        "metrics": {},
+    }
 
 
 def _throughput(result, batch_size: int, side: int, precision: str) -> dict[str, float | str]:
@@ -403,14 +421,11 @@ def train_autoencoder(
     result = _fit(recipe, step, batches, run_dir, sink, options)
     model = round_to_float16(step.autoencoder.eval())  # what is stored is what is validated
     description = {k: v for k, v in pools.description.items() if k not in ("negatives", "objects")}
-    card: dict[str, Any] = {
-        "data": {**description, "sub_crop": recipe.sampling.sub_crop},
-        "segmentation_branch": "dropped (the seed's was never trained, w_seg = 0; spec §5.1 (a))",
-        "train_time_s": round(result.train_time_s, 1),
-        "train_final": result.final_metrics,
-        "throughput": _throughput(result, train.batch_size, recipe.sampling.sub_crop, "float32"),
-        "metrics": {},
-    }
+    side = recipe.sampling.sub_crop
+    card = _training_card(
+        {**description, "sub_crop": side}, result, train.batch_size, side, "float32"
+    )
+    card["segmentation_branch"] = "dropped (the seed's was never trained, w_seg = 0; spec §5.1 (a))"
     if options.evaluate:
         card.update(validate_autoencoder(model, recipe, run_dir, sink))
     return model, card
@@ -491,46 +506,30 @@ def train_patchdiff(
 ) -> tuple[Any, dict[str, Any]]:
     """Train PatchDiff (seed §3.5, §4.1) against one auto-encoder's uint8 reconstructions."""
     from core.detect.reconstruction import PatchDiffDetector
-    from core.train.data import PatchBatches, prepare_patch_pools
-    from core.train.steps import PatchClassStep
+    from core.train.data import prepare_patch_pools
 
-    train = recipe.train
     source = recipe.reconstruction
     pools = prepare_patch_pools(recipe.data, progress=sink)
     pools, autoencoder = reconstruction_pools(pools, source.autoencoder, source.objects, sink)
     model = _build_model(recipe, recipe.recipe.seed)
     if source.init_local:
         init_from_local(model, source.init_local)
-    step = PatchClassStep(model, _optimizer(model, train), precision=train.precision)
-    batches = PatchBatches(
-        pools, recipe.sampling, recipe.augment, train.batch_size, recipe.recipe.seed
-    )
-    result = _fit(recipe, step, batches, run_dir, sink, options)
-    card: dict[str, Any] = {
+
+    def validate_patchdiff(trained) -> tuple[dict, dict | None]:
+        card_stub = {"model": recipe.model.name}
+        detector = PatchDiffDetector(
+            trained.eval(), autoencoder.model, card_stub, name=recipe.recipe.name
+        )
+        return validate_detector(detector, recipe, run_dir, sink)
+
+    validate = validation or validate_patchdiff
+    card = _train_on_patches(recipe, pools, model, run_dir, sink, options, validate)
+    return model, {
         "autoencoder": source.autoencoder,
         "autoencoder_sha256": autoencoder.card["sha256"],
         "init_local": source.init_local,
-        "data": {**pools.description, "sub_crop": recipe.sampling.sub_crop},
-        "train_time_s": round(result.train_time_s, 1),
-        "train_final": result.final_metrics,
-        "throughput": _throughput(
-            result, train.batch_size, recipe.sampling.sub_crop, step.precision
-        ),
-        "metrics": {},
+        **card,
     }
-    if options.evaluate:
-        if validation is None:
-            card_stub = {"model": recipe.model.name}
-            detector = PatchDiffDetector(
-                model.eval(), autoencoder.model, card_stub, name=recipe.recipe.name
-            )
-            metrics, localise = validate_detector(detector, recipe, run_dir, sink)
-        else:
-            metrics, localise = validation(model)
-        card["metrics"] = metrics
-        if localise is not None:
-            card["localise"] = localise
-    return model, card
 
 
 def init_from_local(model, local_weights: str) -> None:
@@ -587,13 +586,7 @@ def train_railmask(
         obstacle_fraction=recipe.data.obstacle_fraction,
     )
     result = _fit(recipe, step, batches, run_dir, sink, options)
-    card: dict[str, Any] = {
-        "data": pool.description,
-        "train_time_s": round(result.train_time_s, 1),
-        "train_final": result.final_metrics,
-        "throughput": _throughput(result, train.batch_size, working_size, step.precision),
-        "metrics": {},
-    }
+    card = _training_card(pool.description, result, train.batch_size, working_size, step.precision)
     if options.evaluate and validation is not None:
         card["metrics"] = validation(model)[0]
     elif options.evaluate:
