@@ -131,26 +131,41 @@ def local_weight_names() -> list[str]:
 
 @st.cache_data(ttl=60, show_spinner=False)
 def detector_weight_names() -> list[str]:
-    """Every detector the sidebar offers: the local ones, then the global PatchDiffs."""
+    """Every detector the sidebar offers: local, then PatchDiff, then the error baselines.
+
+    The baselines (``ae_mse_error``, ``ae_ssim_error``) are offered when their auto-encoder is
+    installed.
+    """
+    from core.detect.reconstruction import ERROR_DETECTORS
+    from core.io.weights import list_weights
+
     global_names = sorted(name for name, card in _detector_cards() if card.get("autoencoder"))
-    return local_weight_names() + global_names
+    installed = set(list_weights())
+    baselines = [name for name, (ae, _) in ERROR_DETECTORS.items() if ae in installed]
+    return local_weight_names() + global_names + baselines
 
 
 @st.cache_data(ttl=60, show_spinner=False)
 def weight_card(name: str) -> dict[str, Any]:
-    """The JSON card of shipped weights `name`."""
-    from core.io.weights import load_card
+    """The card detector `name` answers with (`core.detect.reconstruction.detector_card`)."""
+    from core.detect.reconstruction import detector_card
 
-    return load_card(name)
+    return detector_card(name)
 
 
 def weights_version(name: str) -> str:
     """The sha256 on the weights' card: part of every cache key that depends on the weights.
 
     Retrained weights under the same name then get fresh models and maps (within the card
-    cache's 60 s) instead of stale ones, without restarting the server.
+    cache's 60 s) instead of stale ones, without restarting the server. A global detector's
+    version includes its auto-encoder's, which can be retrained on its own.
     """
-    return str(weight_card(name).get("sha256", ""))
+    card = weight_card(name)
+    version = str(card.get("sha256", ""))
+    needed = card.get("autoencoder")
+    if needed and needed != name:
+        version += "+" + str(weight_card(str(needed)).get("sha256", ""))
+    return version
 
 
 def detector(name: str) -> LocalDetector:
@@ -164,9 +179,11 @@ def _detector(name: str, version: str) -> LocalDetector:
 
     # Several sessions share a few cores; one intra-op thread pool per process is plenty.
     torch.set_num_threads(max(1, min(4, torch.get_num_threads())))
-    from core.detect.reconstruction import detector_from_weights
+    from core.detect.reconstruction import autoencoder_name, detector_from_weights
 
-    return detector_from_weights(name)
+    # A global detector shares the process-wide auto-encoder with the Compare page: one copy each.
+    needed = autoencoder_name(weight_card(name))
+    return detector_from_weights(name, autoencoder=autoencoder(needed) if needed else None)
 
 
 # ---------------------------------------------------------------------------------------------

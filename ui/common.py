@@ -139,7 +139,9 @@ def sidebar() -> str | None:
             help="local_rfNN: the local detector with receptive field K_p = NN px, the patch size "
             "the network sees around each pixel (13 to 51 px; the paper's best is 21). "
             "patchdiff_*: the global detector, comparing the image with an auto-encoder's "
-            "obstacle-free reconstruction (the Compare page shows them side by side).",
+            "obstacle-free reconstruction (the Compare page shows them side by side). "
+            "ae_mse_error / ae_ssim_error: the paper's MSE AE and SSIM AE baselines, the plain "
+            "per-pixel difference between image and reconstruction.",
         )
         weights_card(chosen)
     return chosen

@@ -223,11 +223,45 @@ def error_detector_card(autoencoder_card: dict[str, Any], name: str, kind: Error
     """The card an error detector answers with: the AE's, with this map's metrics and (K, θ)."""
     card = {key: value for key, value in autoencoder_card.items() if key not in ("localise",)}
     errors = autoencoder_card.get("error_maps", {}).get(kind, {})
-    card.update({"name": name, "autoencoder": autoencoder_card.get("name"), "error_map": kind})
+    ae_name = autoencoder_card.get("name")
+    difference = "mean |x - x̂|" if kind == "abs" else "1 - SSIM"
+    card.update(
+        {
+            "name": name,
+            "autoencoder": ae_name,
+            "error_map": kind,
+            "description": f"Reconstruction-error baseline: {difference} per pixel between the "
+            f"image and {ae_name}'s obstacle-free reconstruction (no network of its own)",
+        }
+    )
     if "localise" in errors:
         card["localise"] = errors["localise"]
     card["metrics"] = errors.get("metrics", {})
     return card
+
+
+def detector_card(name_or_path: str | os.PathLike) -> dict[str, Any]:
+    """The card `detector_from_weights(name_or_path)` answers with, without loading a model.
+
+    Its own card for weights of its own; for ``ae_mse_error`` / ``ae_ssim_error`` the auto-encoder's
+    card turned into the detector's (`error_detector_card`).
+
+    Raises:
+        FileNotFoundError, WeightsError: as `core.io.weights.load_card`.
+    """
+    from core.io.weights import load_card
+
+    text = os.fspath(name_or_path)
+    if text in ERROR_DETECTORS:
+        ae_name, kind = ERROR_DETECTORS[text]
+        return error_detector_card(load_card(ae_name), text, kind)
+    return load_card(text)
+
+
+def autoencoder_name(card: dict[str, Any]) -> str | None:
+    """The auto-encoder weights a detector's card needs (PatchDiff, error map), else None."""
+    name = card.get("autoencoder")
+    return str(name) if name else None
 
 
 def detector_from_weights(
@@ -235,11 +269,20 @@ def detector_from_weights(
     *,
     tiling: TilingConfig | None = None,
     device: str = "cpu",
+    autoencoder: Any = None,
 ) -> LocalDetector:
     """Any detector by name or ``.safetensors`` path, built as its card says.
 
     Local (``local_rf21``), PatchDiff (``patchdiff_gan_hist``: the card names its auto-encoder) or
     an auto-encoder's reconstruction error (``ae_mse_error``, ``ae_ssim_error``).
+
+    Args:
+        name_or_path: a weights name, a ``.safetensors`` path with its card, or an
+            `ERROR_DETECTORS` name.
+        tiling: how full frames are cut into crops (default TilingConfig()).
+        device: torch device of the network(s).
+        autoencoder: the loaded auto-encoder the card names (eval mode, on `device`), to share one
+            copy between detectors and pages; None loads it here. Ignored by local detectors.
 
     Raises:
         FileNotFoundError: no such weights (or the auto-encoder a PatchDiff card names).
@@ -251,10 +294,11 @@ def detector_from_weights(
     text = os.fspath(name_or_path)
     if text in ERROR_DETECTORS:
         ae_name, kind = ERROR_DETECTORS[text]
-        loaded = load_weights(ae_name, device=device)
-        card = error_detector_card(loaded.card, text, kind)
+        card = detector_card(text)
+        if autoencoder is None:
+            autoencoder = load_weights(ae_name, device=device).model
         return ReconstructionErrorDetector(
-            loaded.model, kind, card, name=text, tiling=tiling, device=device
+            autoencoder, kind, card, name=text, tiling=tiling, device=device
         )
     loaded = load_weights(text, device=device)
     card = loaded.card
@@ -263,8 +307,10 @@ def detector_from_weights(
             f"{text!r} is an auto-encoder: it reconstructs (python -m core reconstruct) but does "
             f"not score; its detectors are {', '.join(ERROR_DETECTORS)} and the patchdiff_* weights"
         )
-    if card.get("autoencoder"):
-        autoencoder = load_weights(str(card["autoencoder"]), device=device).model
+    ae_name = autoencoder_name(card)
+    if ae_name:
+        if autoencoder is None:
+            autoencoder = load_weights(ae_name, device=device).model
         return PatchDiffDetector(
             loaded.model, autoencoder, card, name=text, tiling=tiling, device=device
         )
@@ -279,16 +325,15 @@ def load_autoencoder(name_or_path: str | os.PathLike, *, device: str = "cpu"):
     Raises:
         ValueError: the weights are neither an auto-encoder nor a global detector.
     """
-    from core.io.weights import load_card, load_weights
+    from core.io.weights import load_weights
 
     text = os.fspath(name_or_path)
-    if text in ERROR_DETECTORS:
-        return load_weights(ERROR_DETECTORS[text][0], device=device)
-    card = load_card(text)
+    card = detector_card(text)
+    ae_name = autoencoder_name(card)
+    if ae_name:
+        return load_weights(ae_name, device=device)
     if card.get("model") == "autoencoder":
         return load_weights(text, device=device)
-    if card.get("autoencoder"):
-        return load_weights(str(card["autoencoder"]), device=device)
     raise ValueError(
         f"{text!r} ({card.get('model')}) has no auto-encoder; use ae_mse, ae_ssim, ae_gan, "
         "ae_gan_hist or a patchdiff_* / ae_*_error detector"

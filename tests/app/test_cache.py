@@ -52,3 +52,27 @@ def test_the_sidebar_offers_patchdiffs_but_teach_keeps_the_local_detectors(app_e
     assert "patchdiff_test" not in cache.local_weight_names()
     assert "ae_test" not in cache.detector_weight_names()  # an auto-encoder is not a detector
     assert set(cache.local_weight_names()) <= set(cache.detector_weight_names())
+
+
+def test_the_sidebar_offers_the_error_baselines_of_installed_autoencoders(app_env, monkeypatch):
+    from core.detect import reconstruction
+    from core.io.weights import user_weights_dir
+
+    write_global_weights(user_weights_dir(), patchdiff=False)
+    monkeypatch.setitem(reconstruction.ERROR_DETECTORS, "ae_test_error", ("ae_test", "abs"))
+    cache.detector_weight_names.clear()
+    names = cache.detector_weight_names()
+    assert "ae_test_error" in names and names[-1] == "ae_test_error"  # after the local ones
+    assert "ae_mse_error" not in names  # its auto-encoder, ae_mse, is not installed here
+    card = cache.weight_card("ae_test_error")
+    assert card["autoencoder"] == "ae_test" and "description" in card
+
+
+def test_a_global_detector_shares_the_pages_autoencoder(app_env):
+    from core.io.weights import user_weights_dir
+
+    write_global_weights(user_weights_dir())
+    cache.weight_card.clear()
+    detector = cache.detector("patchdiff_test")
+    assert detector.autoencoder is cache.autoencoder("ae_test")  # one copy per process
+    assert cache.weights_version("patchdiff_test").endswith(cache.weights_version("ae_test"))

@@ -74,6 +74,26 @@ def test_detect_default_sample_shows_every_output(app_env):
     assert table["value"].tolist() == ["900000", "0.5", "0.4"]
 
 
+@pytest.mark.parametrize("weights", ["patchdiff_test", "ae_test_error"])
+def test_detect_scores_with_a_global_detector_picked_in_the_sidebar(app_env, monkeypatch, weights):
+    from stubs import write_global_weights
+
+    from core.detect import reconstruction
+    from core.io.weights import user_weights_dir
+
+    write_global_weights(user_weights_dir())
+    monkeypatch.setitem(reconstruction.ERROR_DETECTORS, "ae_test_error", ("ae_test", "abs"))
+    at = AppTest.from_file(str(ROOT / "app.py"), default_timeout=TIMEOUT_S)
+    at.query_params["weights"] = weights  # the picker is bound to the URL, as a shared link
+    at.run()
+    _assert_clean(at)
+    picker = at.sidebar.selectbox(key="weights")
+    assert picker.value == weights and weights in picker.options
+    assert _metric(at, "Peak density")  # the map was scored and localised
+    labels = {b.label for b in at.get("download_button")}
+    assert "Anomaly map .npy" in labels
+
+
 def test_theta_slider_changes_the_detections(app_env):
     at = _app()
     _assert_clean(at)

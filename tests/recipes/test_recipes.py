@@ -54,3 +54,40 @@ def test_every_recipe_states_its_time_and_tolerance(path: Path):
     text = path.with_suffix(".toml").read_text(encoding="utf-8")
     if load_recipe(path.with_suffix(".toml")).recipe.kind in ("autoencoder", "patchdiff"):
         assert "Tolerance:" in text and "min on 2 cores" in text
+
+
+def _without(config: dict, *paths: str) -> dict:
+    """`config` less the dotted keys in `paths` (what a K_p variant may change)."""
+    out = json.loads(json.dumps(config))
+    for path in paths:
+        *parents, leaf = path.split(".")
+        node = out
+        for key in parents:
+            node = node[key]
+        node.pop(leaf)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("base", "variants", "may_differ"),
+    [
+        (
+            "local_rf21",
+            [f"local_rf{k}" for k in (13, 29, 35, 51)],
+            ("recipe.name", "recipe.description", "model.name"),
+        ),
+        (
+            "patchdiff_gan_hist",
+            [f"patchdiff_gan_hist_rf{k}" for k in (13, 29, 35, 51)],
+            ("recipe.name", "recipe.description", "model.name", "reconstruction.init_local"),
+        ),
+    ],
+)
+def test_the_k_p_ablation_differs_in_the_network_alone(base, variants, may_differ):
+    # Table II and the Teach page compare receptive fields: everything else must be equal.
+    reference = _without(to_dict(load_recipe(WEIGHTS_DIR / f"{base}.toml")), *may_differ)
+    for name in variants:
+        recipe = load_recipe(WEIGHTS_DIR / f"{name}.toml")
+        assert _without(to_dict(recipe), *may_differ) == reference, name
+        k_p = create_model(recipe.model.name).receptive_field
+        assert name.endswith(f"rf{k_p}")

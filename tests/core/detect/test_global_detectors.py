@@ -9,6 +9,8 @@ from core.detect.pipeline import LocalDetector, detect
 from core.detect.reconstruction import (
     PatchDiffDetector,
     ReconstructionErrorDetector,
+    autoencoder_name,
+    detector_card,
     detector_from_weights,
     error_map,
     load_autoencoder,
@@ -131,6 +133,26 @@ def test_error_detector_takes_its_default_setting_from_the_autoencoder_card(tiny
     assert isinstance(detector, ReconstructionErrorDetector) and detector.kind == "abs"
     assert (detector.default_kernel, detector.default_threshold) == (9, 0.3)
     assert detector.card["metrics"] == {"auroc": 0.5} and detector.receptive_field is None
+
+
+def test_detector_card_is_what_the_built_detector_answers_with(tiny_global):
+    for name in ("ae_tiny_error", "patchdiff_tiny"):
+        card = detector_card(name)
+        assert card == detector_from_weights(name).card
+        assert autoencoder_name(card) == "ae_tiny"
+    assert "ae_tiny" in detector_card("ae_tiny_error")["description"]
+    assert autoencoder_name(detector_card("ae_tiny")) is None  # an AE needs none
+
+
+@pytest.mark.parametrize("name", ["patchdiff_tiny", "ae_tiny_error"])
+def test_a_loaded_autoencoder_is_shared_not_reloaded(tiny_global, name):
+    ae, _ = tiny_global
+    detector = detector_from_weights(name, autoencoder=ae)
+    assert detector.autoencoder is ae
+    reloaded = detector_from_weights(name).autoencoder
+    assert reloaded is not ae
+    pairs = zip(ae.state_dict().values(), reloaded.state_dict().values(), strict=True)
+    assert all(torch.equal(a, b) for a, b in pairs)
 
 
 def test_global_detectors_score_full_frames_in_crops_without_a_reconstruction(tiny_global):
