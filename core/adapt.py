@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from core.io.weights import DEFAULT_DETECTOR
+
 Progress = Callable[[dict[str, Any]], None]
 
 # The world part of the mixture: a few hundred crops keep the world's look in view without
@@ -97,7 +99,7 @@ class AdaptSettings:
     """
 
     out: Path
-    base: str = "local_rf21"
+    base: str = DEFAULT_DETECTOR
     holdout: float = 0.25
     min_holdout: int = 3
     steps: int = 800

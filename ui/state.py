@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import streamlit as st
 
+from core.io.weights import DEFAULT_DETECTOR
 from core.label import LabelDraft
 from core.mask_edit import MaskHistory
 
@@ -76,7 +77,6 @@ _PENDING_DATASET = "_pending_dataset"
 _EVAL_REPORT = "_eval_report"
 _CANVAS_PREFIX = "mask_canvas_"
 
-DEFAULT_WEIGHTS = "local_rf21"
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -86,15 +86,15 @@ def init() -> None:
 
 
 def selected_weights(available: list[str]) -> str | None:
-    """The weights chosen in the sidebar, or the paper's default K_p = 21 when none was chosen yet.
+    """The weights chosen in the sidebar, or `DEFAULT_DETECTOR` when none was chosen yet.
 
     Pages run alone in tests (no sidebar), hence the fallback.
     """
     chosen = st.session_state.get(WEIGHTS)
     if chosen in available:
         return chosen
-    if DEFAULT_WEIGHTS in available:
-        return DEFAULT_WEIGHTS
+    if DEFAULT_DETECTOR in available:
+        return DEFAULT_DETECTOR
     return available[0] if available else None
 
 

@@ -14,6 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+from core.io.weights import DEFAULT_DETECTOR
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -35,7 +37,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="propose the rail masks that are missing (rail-mask proposer)",
     )
     parser.add_argument("--out", type=Path, required=True, help="weights to write (.safetensors)")
-    parser.add_argument("--base", default="local_rf21", help="weights to start from")
+    parser.add_argument(
+        "--base",
+        default=DEFAULT_DETECTOR,
+        help=f"weights to start from (default {DEFAULT_DETECTOR})",
+    )
     parser.add_argument("--steps", type=int, default=800, help="fine-tuning steps")
     parser.add_argument("--lr", type=float, default=0.03, help="peak learning rate")
     parser.add_argument(

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from core.io.weights import DEFAULT_DETECTOR
+
 SKIPPED_SUFFIXES = ("_mask.png", "_obstacle.png")
 
 
@@ -17,9 +19,9 @@ def add_weights_arguments(parser: argparse.ArgumentParser) -> None:
     """--weights / --untrained / --threads / --device, shared by score, evaluate, detect, bench."""
     parser.add_argument(
         "--weights",
-        default="local_rf21",
+        default=DEFAULT_DETECTOR,
         help="detector: a weights name (local_rf21, patchdiff_gan_hist, ...), ae_mse_error / "
-        "ae_ssim_error, or a .safetensors file with its .json card (default local_rf21)",
+        f"ae_ssim_error, or a .safetensors file with its .json card (default {DEFAULT_DETECTOR})",
     )
     parser.add_argument(
         "--untrained",

@@ -21,6 +21,7 @@ import numpy as np
 
 from core.detect.localise import Localisation, check_kernel, check_threshold, localise
 from core.detect.tiling import TilingConfig, crop_boxes_all_tracks, stitch_crops
+from core.io.weights import DEFAULT_DETECTOR
 
 Progress = Callable[[int, int], None]
 MaskSource = Literal["given", "proposed"]
@@ -177,7 +178,7 @@ class LocalDetector:
     @classmethod
     def from_weights(
         cls,
-        name_or_path: str | os.PathLike = "local_rf21",
+        name_or_path: str | os.PathLike = DEFAULT_DETECTOR,
         *,
         tiling: TilingConfig | None = None,
         device: str = "cpu",
@@ -364,7 +365,7 @@ class LocalDetector:
 
 
 @functools.lru_cache(maxsize=8)
-def load_detector(weights: str = "local_rf21") -> LocalDetector:
+def load_detector(weights: str = DEFAULT_DETECTOR) -> LocalDetector:
     """Cached detector of any kind by name (one per name per process; do not mutate).
 
     See `core.detect.reconstruction.detector_from_weights`: local, PatchDiff or an auto-encoder's
@@ -378,7 +379,7 @@ def load_detector(weights: str = "local_rf21") -> LocalDetector:
 def detect(
     image: np.ndarray,
     rail_mask: np.ndarray | None = None,
-    weights: str | os.PathLike | LocalDetector = "local_rf21",
+    weights: str | os.PathLike | LocalDetector = DEFAULT_DETECTOR,
     density_kernel: int | None = None,
     threshold: float | None = None,
     progress: Progress | None = None,

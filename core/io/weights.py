@@ -25,6 +25,10 @@ from core.io.images import write_bytes
 WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights_recipes"
 FORMAT = "railsight-weights/1"
 SUFFIX = ".safetensors"
+# The detector every command, page and adaptation uses unless told otherwise (one place to change):
+# the paper's and the design card's K_p = 21. docs/BENCHMARKS.md ("The corruption battery across
+# K_p") has the figures a change of default would rest on.
+DEFAULT_DETECTOR = "local_rf21"
 # A safetensors header is JSON; anything much bigger than this is not one of our files.
 _MAX_HEADER_BYTES = 100_000_000
 

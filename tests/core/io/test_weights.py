@@ -141,3 +141,26 @@ def test_float16_storage_halves_the_file_and_loads_into_float32(tmp_path):
         model.state_dict().items(), loaded.model.state_dict().values(), strict=True
     ):
         assert b.dtype == a.dtype and torch.equal(a, b), name  # rounded first: nothing lost
+
+
+def test_the_default_detector_is_a_shipped_local_net_every_entry_point_uses():
+    import argparse
+    import inspect
+
+    from core.adapt import AdaptSettings
+    from core.cli.score import add_weights_arguments
+    from core.detect.pipeline import LocalDetector, detect, load_detector
+
+    card = load_card(weights.DEFAULT_DETECTOR)
+    assert weights.is_shipped(weights.DEFAULT_DETECTOR)
+    assert card["model"].startswith("patchclass_k")  # a local net: adapt and Teach start from it
+    parser = argparse.ArgumentParser()
+    add_weights_arguments(parser)
+    assert parser.parse_args([]).weights == weights.DEFAULT_DETECTOR
+    assert AdaptSettings(out="x.safetensors").base == weights.DEFAULT_DETECTOR
+    for function, argument in (
+        (LocalDetector.from_weights, "name_or_path"),
+        (load_detector.__wrapped__, "weights"),
+        (detect, "weights"),
+    ):
+        assert inspect.signature(function).parameters[argument].default == weights.DEFAULT_DETECTOR
