@@ -121,10 +121,12 @@ def _detector_cards() -> list[tuple[str, dict[str, Any]]]:
 @st.cache_data(ttl=60, show_spinner=False)
 def local_weight_names() -> list[str]:
     """Local-detector weights (a receptive field, no auto-encoder), sorted by K_p."""
+    from core.detect.reconstruction import autoencoder_name
+
     ranked = [
         (int(card["receptive_field"]), name)
         for name, card in _detector_cards()
-        if not card.get("autoencoder")
+        if not autoencoder_name(card)
     ]
     return [name for _, name in sorted(ranked)]
 
@@ -136,10 +138,10 @@ def detector_weight_names() -> list[str]:
     The baselines (``ae_mse_error``, ``ae_ssim_error``) are offered when their auto-encoder is
     installed.
     """
-    from core.detect.reconstruction import ERROR_DETECTORS
+    from core.detect.reconstruction import ERROR_DETECTORS, autoencoder_name
     from core.io.weights import list_weights
 
-    global_names = sorted(name for name, card in _detector_cards() if card.get("autoencoder"))
+    global_names = sorted(name for name, card in _detector_cards() if autoencoder_name(card))
     installed = set(list_weights())
     baselines = [name for name, (ae, _) in ERROR_DETECTORS.items() if ae in installed]
     return local_weight_names() + global_names + baselines
@@ -160,11 +162,13 @@ def weights_version(name: str) -> str:
     cache's 60 s) instead of stale ones, without restarting the server. A global detector's
     version includes its auto-encoder's, which can be retrained on its own.
     """
+    from core.detect.reconstruction import autoencoder_name
+
     card = weight_card(name)
     version = str(card.get("sha256", ""))
-    needed = card.get("autoencoder")
+    needed = autoencoder_name(card)
     if needed and needed != name:
-        version += "+" + str(weight_card(str(needed)).get("sha256", ""))
+        version += "+" + str(weight_card(needed).get("sha256", ""))
     return version
 
 
