@@ -48,6 +48,9 @@ WORLD_MIX = {
 }
 # `core adapt --railmask` fine-tunes the proposer only with at least this many given masks.
 MIN_RAILMASK_FRAMES = 20
+# L2-SP strength toward the base weights: on the stand-in line it halved the in-distribution F1
+# loss of plain fine-tuning at the same gain on the line (docs/BENCHMARKS.md, fourteenth session).
+ANCHOR = 0.01
 # A held-out set of a few dozen crops cannot rank (K, θ) settings closer than this in F1.
 SETTING_TOLERANCE = 0.02
 
@@ -80,6 +83,8 @@ class AdaptSettings:
         min_holdout: at least this many frames are held out.
         steps: optimiser steps of the fine-tuning.
         lr: peak learning rate (a tenth to a fifth of training from scratch).
+        anchor: L2-SP strength α toward the base weights (``train.anchor``): keeps what the base
+            knew of the rest of the world while it learns the line (0: plain fine-tuning).
         variants: obstacle pastes per crop box of an adaptation frame.
         holdout_variants: the same for held-out frames.
         crop_scale: (low, high) zoom of the seed's crop side per paste (as `core data fishy`).
@@ -104,6 +109,7 @@ class AdaptSettings:
     min_holdout: int = 3
     steps: int = 800
     lr: float = 0.03
+    anchor: float = ANCHOR
     variants: int = 6
     holdout_variants: int = 2
     crop_scale: tuple[float, float] = (0.7, 2.4)
@@ -125,6 +131,8 @@ class AdaptSettings:
             raise ValueError("steps, variants, holdout_variants and bank_size must be >= 1")
         if not self.lr > 0:
             raise ValueError(f"lr must be positive, got {self.lr}")
+        if not self.anchor >= 0:
+            raise ValueError(f"anchor must be >= 0, got {self.anchor}")
 
     @property
     def folder(self) -> Path:
@@ -373,6 +381,7 @@ def adapt_recipe(
         init_weights=str(_base_path(settings.base)),
         steps=settings.steps,
         lr=settings.lr,
+        anchor=settings.anchor,
         schedule="onecycle",
         warmup=0.05,
         checkpoint_every=max(50, settings.steps // 5),

@@ -263,6 +263,9 @@ class TrainConfig:
             card's ``throughput.precision`` says which ran).
         init_weights: start from these weights (a shipped name or a ``.safetensors`` path of the
             same model) instead of a fresh initialisation: fine-tuning, as `core adapt` does.
+        anchor: L2-SP strength α (`core.losses.anchor`): the loss gains α · ½‖θ − θ_init‖², which
+            keeps fine-tuned weights near `init_weights` (needs them); 0 is plain fine-tuning.
+            PatchClass, PatchDiff and rail-mask recipes.
     """
 
     steps: int = 1500
@@ -280,8 +283,13 @@ class TrainConfig:
     log_every: int = 10
     precision: Literal["float32", "bfloat16", "auto"] = "float32"
     init_weights: str = ""
+    anchor: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.anchor < 0:
+            raise ValueError(f"train.anchor must be >= 0, got {self.anchor}")
+        if self.anchor and not self.init_weights:
+            raise ValueError("train.anchor pulls toward train.init_weights: set them too")
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError("train.steps and train.batch_size must be >= 1")
         if not all(0.0 < m < 1.0 for m in self.milestones):

@@ -14,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from core.adapt import ANCHOR
 from core.io.weights import DEFAULT_DETECTOR
 
 
@@ -44,6 +45,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--steps", type=int, default=800, help="fine-tuning steps")
     parser.add_argument("--lr", type=float, default=0.03, help="peak learning rate")
+    parser.add_argument(
+        "--anchor",
+        type=float,
+        default=ANCHOR,
+        help=f"L2-SP strength toward the base weights (default {ANCHOR}; 0: plain fine-tuning)",
+    )
     parser.add_argument(
         "--holdout", type=float, default=0.25, help="fraction of frames held out (K, θ; table)"
     )
@@ -91,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         holdout=args.holdout,
         steps=args.steps,
         lr=args.lr,
+        anchor=args.anchor,
         variants=args.variants,
         crop_scale=tuple(args.crop_scale),
         obstacles=args.obstacles,

@@ -284,7 +284,9 @@ def _train_on_patches(
     from core.train.steps import PatchClassStep
 
     train = recipe.train
-    step = PatchClassStep(model, _optimizer(model, train), precision=train.precision)
+    step = PatchClassStep(
+        model, _optimizer(model, train), precision=train.precision, anchor=train.anchor
+    )
     batches = PatchBatches(
         pools, recipe.sampling, recipe.augment, train.batch_size, recipe.recipe.seed
     )
@@ -390,6 +392,8 @@ def train_autoencoder(
     from core.train.steps import ReconstructionStep, make_optimizer
 
     train, loss = recipe.train, recipe.loss
+    if train.anchor:
+        raise ValueError("train.anchor (L2-SP) is for PatchClass, PatchDiff and rail-mask recipes")
     pools = prepare_patch_pools(recipe.data, progress=sink)
     model = _build_model(recipe, recipe.recipe.seed)
     discriminator = discriminator_optimizer = None
@@ -577,7 +581,7 @@ def train_railmask(
     working_size = model.config.working_size
     pool = prepare_frame_pool(recipe.data, working_size, progress=sink)
     optimizer = _optimizer(model, train)
-    step = RailMaskStep(model, optimizer, precision=train.precision)
+    step = RailMaskStep(model, optimizer, precision=train.precision, anchor=train.anchor)
     batches = RailMaskBatches(
         pool,
         recipe.augment,

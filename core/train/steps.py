@@ -11,6 +11,7 @@ from collections.abc import Iterable
 import torch
 from torch import nn
 
+from core.losses.anchor import l2sp_penalty
 from core.losses.masked import masked_cross_entropy
 from core.models.preprocess import preprocess
 
@@ -67,6 +68,10 @@ class MaskedSegmentationStep:
 
     Shapes (of the batch):
         images: (B, H, W, 3) uint8; target: (B, H, W) uint8 {0, 1}; loss_mask: (B, H, W) bool.
+
+    With ``anchor`` α > 0 the optimised loss is CE + α · `l2sp_penalty` toward the weights the
+    model has when the step is built (fine-tuning: the ``train.init_weights`` it started from);
+    the reported ``loss`` stays the CE, the penalty is reported as ``anchor_penalty``.
     """
 
     def __init__(
@@ -76,12 +81,20 @@ class MaskedSegmentationStep:
         *,
         channels_last: bool = False,
         precision: str = "float32",
+        anchor: float = 0.0,
     ) -> None:
+        if anchor < 0:
+            raise ValueError(f"anchor must be >= 0, got {anchor}")
         self.model = model
         self.precision = resolve_precision(precision)
         self.optimizer = optimizer
         self.optimizers = [optimizer]
         self.channels_last = channels_last
+        self.anchor = float(anchor)
+        # Taken before `fit` restores a checkpoint, so a resumed run keeps its starting point.
+        self.anchor_weights = (
+            [p.detach().clone() for p in model.parameters()] if self.anchor else None
+        )
         if channels_last:
             self.model.to(memory_format=torch.channels_last)
 
@@ -98,11 +111,17 @@ class MaskedSegmentationStep:
 
     def __call__(self, batch) -> dict[str, float]:
         logits, loss = self.forward_loss(batch)
+        objective = loss
+        if self.anchor_weights is not None:
+            penalty = l2sp_penalty(self.model.parameters(), self.anchor_weights)
+            objective = loss + self.anchor * penalty
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        objective.backward()
         self.optimizer.step()
         with torch.no_grad():
             metrics = {"loss": float(loss)}
+            if self.anchor_weights is not None:
+                metrics["anchor_penalty"] = float(penalty)
             metrics.update(self.batch_metrics(logits.detach(), batch))
         return metrics
 

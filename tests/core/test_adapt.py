@@ -102,6 +102,10 @@ def test_adapt_recipe_starts_from_the_base_and_trains_on_the_line(tmp_path):
     assert recipe.recipe.name == "my_line"
     assert recipe.train.init_weights.endswith("local_rf21.safetensors")
     assert (recipe.train.steps, recipe.train.lr) == (123, 0.01)
+    # L2-SP toward the base by default; 0 is plain fine-tuning.
+    assert recipe.train.anchor == adapt_module.ANCHOR > 0
+    plain = AdaptSettings(out=tmp_path / "my_line.safetensors", anchor=0.0)
+    assert parse_recipe(adapt_recipe(card, plain, tmp_path / "crops")).train.anchor == 0.0
     assert recipe.data.objects_folder == str((tmp_path / "crops").resolve())
     # The base's colour-constancy augmentation and sampling carry over unchanged.
     assert recipe.augment == parse_recipe(card["resolved_config"]).augment
@@ -119,6 +123,8 @@ def test_settings_refuse_bad_values(tmp_path):
         AdaptSettings(out=tmp_path / "x.pt")
     with pytest.raises(ValueError, match="holdout"):
         AdaptSettings(out=tmp_path / "x.safetensors", holdout=1.0)
+    with pytest.raises(ValueError, match="anchor"):
+        AdaptSettings(out=tmp_path / "x.safetensors", anchor=-0.01)
 
 
 def test_folder_objects_join_objects_and_positives(tmp_path):

@@ -94,6 +94,15 @@ def test_value_checks_in_post_init():
         parse_recipe({**MINIMAL, "data": {"crops_seed": 5, "val_seed": 5}})
 
 
+def test_an_anchor_needs_weights_to_pull_toward():
+    with pytest.raises(ValueError, match="init_weights"):
+        parse_recipe({**MINIMAL, "train": {"anchor": 0.01}})
+    with pytest.raises(ValueError, match=">= 0"):
+        parse_recipe({**MINIMAL, "train": {"anchor": -0.1, "init_weights": "local_rf21"}})
+    recipe = parse_recipe({**MINIMAL, "train": {"anchor": 0.01, "init_weights": "local_rf21"}})
+    assert recipe.train.anchor == 0.01
+
+
 def test_load_recipe_names_the_file(tmp_path):
     path = tmp_path / "r.toml"
     path.write_text(

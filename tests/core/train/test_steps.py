@@ -93,3 +93,36 @@ def test_time_patchclass_steps_reports_the_resolved_precision_and_keeps_torch_rn
     assert row["images_per_s"] == pytest.approx(2 / row["step_median_s"])
     with pytest.raises(ValueError, match="repeats"):
         time_patchclass_steps(repeats=0)
+
+
+def _distance(model, start) -> float:
+    pairs = zip(model.parameters(), start, strict=True)
+    return sum(float((p.detach() - s).pow(2).sum()) for p, s in pairs)
+
+
+def test_an_anchored_step_stays_nearer_its_starting_weights():
+    batch = fixed_batch()
+    moved = {}
+    for anchor in (0.0, 50.0):
+        torch.manual_seed(0)
+        model = create_model("patchclass_k13")
+        start = [p.detach().clone() for p in model.parameters()]
+        step = PatchClassStep(model, make_optimizer(model.parameters(), lr=0.05), anchor=anchor)
+        for _ in range(6):
+            before = _distance(model, start)
+            metrics = step(batch)
+        moved[anchor] = _distance(model, start)
+        if anchor:
+            # The penalty is ½ the squared distance the step started from; the snapshot is the
+            # starting point, not a reference to the moving weights.
+            assert metrics["anchor_penalty"] == pytest.approx(0.5 * before, rel=1e-4)
+            assert _distance(model, step.anchor_weights) == pytest.approx(moved[anchor])
+        else:
+            assert "anchor_penalty" not in metrics and step.anchor_weights is None
+    assert 0.0 < moved[50.0] < 0.5 * moved[0.0]
+
+
+def test_a_negative_anchor_is_refused():
+    model = create_model("patchclass_k13")
+    with pytest.raises(ValueError, match="anchor"):
+        PatchClassStep(model, make_optimizer(model.parameters()), anchor=-1.0)
