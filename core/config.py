@@ -325,6 +325,10 @@ class AugmentConfig:
         motion_blur: probability of a linear motion blur of 3 to ``motion_max`` px, any direction.
         motion_max: longest motion-blur kernel, px.
         resample: probability of a 1.5-3x down-and-up resampling (soft, low-resolution footage).
+        shadow: probability of 1-3 straight cast-shadow bands across the sample (poles, masts,
+            wires, bridges; `core.train.data.random_shadow_bands`): the track in shade is
+            still track. Applied first, as the scene's light, before the camera's jitter.
+        shadow_depth: darkest shadow gain is ``1 - shadow_depth``.
 
     The options after ``jpeg`` draw nothing from the random stream while they are 0, so recipes
     that leave them out keep their samples byte for byte.
@@ -345,10 +349,12 @@ class AugmentConfig:
     motion_blur: float = 0.0
     motion_max: int = 9
     resample: float = 0.0
+    shadow: float = 0.0
+    shadow_depth: float = 0.6
 
     def __post_init__(self) -> None:
         probabilities = ("flip", "blur", "noise", "jpeg", "white_balance", "hue", "greyscale")
-        for name in (*probabilities, "motion_blur", "resample"):
+        for name in (*probabilities, "motion_blur", "resample", "shadow"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"augment.{name} is a probability in [0, 1]")
         if self.blur_max < 0.3:
@@ -359,6 +365,8 @@ class AugmentConfig:
             raise ValueError(f"augment.hue_deg must be in [0, 180], got {self.hue_deg}")
         if self.motion_max < 3:
             raise ValueError(f"augment.motion_max must be >= 3 px, got {self.motion_max}")
+        if not 0.15 < self.shadow_depth < 1.0:
+            raise ValueError(f"augment.shadow_depth must be in (0.15, 1), got {self.shadow_depth}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -477,6 +485,10 @@ class PatchSamplingConfig:
         obstacle_halo: rail pixels within this many crop px of a `data.objects` obstacle are
             trained as "not railway" too (0 = off): a thin obstacle (a bicycle's frame) then
             gives a blob wide enough for the density filter.
+        object_weight: loss weight of a `data.objects` obstacle's pixels relative to the rail
+            pixels around it (1 = every supervised pixel alike). F1 counts obstacles, not
+            pixels, yet a small or thin obstacle supplies few pixels to the mean loss; a weight
+            above 1 makes its pixels count more.
     """
 
     sub_crop: int = 112
@@ -491,8 +503,11 @@ class PatchSamplingConfig:
     object_fraction: float = 0.0
     negative_kinds: tuple[str, ...] = ()
     obstacle_halo: int = 0
+    object_weight: float = 1.0
 
     def __post_init__(self) -> None:
+        if not self.object_weight > 0:
+            raise ValueError(f"sampling.object_weight must be > 0, got {self.object_weight}")
         if not 0 <= self.obstacle_halo <= 32:
             raise ValueError(
                 f"sampling.obstacle_halo must be in 0..32 px, got {self.obstacle_halo}"

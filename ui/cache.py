@@ -103,8 +103,13 @@ class DetectionViews:
 # Weights and models
 
 
+@st.cache_data(ttl=60, show_spinner=False)
 def _detector_cards() -> list[tuple[str, dict[str, Any]]]:
-    """(name, card) of every installed weights with a receptive field (local nets, PatchDiffs)."""
+    """(name, card) of every installed weights with a receptive field (local nets, PatchDiffs).
+
+    Cached like the lists built from it, so a sidebar refresh reads the cards once, not once per
+    list.
+    """
     from core.io.weights import list_weights, load_card
 
     found = []
@@ -153,6 +158,12 @@ def weight_card(name: str) -> dict[str, Any]:
     from core.detect.reconstruction import detector_card
 
     return detector_card(name)
+
+
+def forget_weight_lists() -> None:
+    """Drop the cached weights lists, so the picker shows weights written a moment ago."""
+    for cached in (_detector_cards, local_weight_names, detector_weight_names):
+        cached.clear()
 
 
 def weights_version(name: str) -> str:

@@ -171,8 +171,7 @@ def _adapt_monitor() -> None:
         return
     state.end_adaptation_job()
     state.set_adapted_weights(Path(job.report_path).stem)
-    cache.local_weight_names.clear()  # the picker lists the new weights from now on
-    cache.detector_weight_names.clear()
+    cache.forget_weight_lists()  # the picker lists the new weights from now on
     st.rerun()
 
 

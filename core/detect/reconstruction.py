@@ -85,8 +85,9 @@ def error_map(images: np.ndarray, reconstructions: np.ndarray, kind: ErrorKind) 
 
     if images.shape != reconstructions.shape:
         raise ValueError(f"shapes differ: {images.shape} vs {reconstructions.shape}")
-    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float() / 255.0
-    y = torch.from_numpy(np.ascontiguousarray(reconstructions)).permute(0, 3, 1, 2).float() / 255
+    # np.array copies: the inputs may be read-only (cached by the app), which torch warns about.
+    x = torch.from_numpy(np.array(images)).permute(0, 3, 1, 2).float() / 255.0
+    y = torch.from_numpy(np.array(reconstructions)).permute(0, 3, 1, 2).float() / 255
     if kind == "abs":
         scores = (x - y).abs().mean(1)
     elif kind == "ssim":

@@ -18,7 +18,8 @@ def masked_cross_entropy(
     Shapes:
         logits: (B, C, H, W) float.
         target: (B, H, W) integer class indices in [0, C).
-        mask: (B, H, W) bool or {0, 1}; None means every pixel.
+        mask: (B, H, W) bool or {0, 1}; None means every pixel. Float weights >= 0 give the
+            weighted mean instead (``sampling.object_weight``).
 
     Returns:
         Scalar tensor.

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -64,7 +65,8 @@ class SegmentationBatch:
     Attributes:
         images: (B, H, W, 3) uint8 RGB tensor.
         target: (B, H, W) uint8 tensor, 1 = railway / rail, 0 = not.
-        loss_mask: (B, H, W) bool tensor, pixels that count in the loss.
+        loss_mask: (B, H, W) bool tensor, pixels that count in the loss; float32 per-pixel loss
+            weights (0 = no loss) instead when ``sampling.object_weight`` != 1.
     """
 
     images: torch.Tensor
@@ -404,12 +406,16 @@ def _patch_data_key(config: PatchDataConfig) -> dict[str, Any]:
 def photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConfig) -> np.ndarray:
     """Colour, gamma, blur, noise and JPEG jitter of one (H, W, 3) uint8 image; returns a copy.
 
-    Order: white balance, hue, greyscale (colour constancy), brightness / contrast / saturation,
-    gamma, Gaussian blur, motion blur, down-up resampling, noise, JPEG.
+    Order: cast shadows (the scene's light), white balance, hue, greyscale (colour constancy),
+    brightness / contrast / saturation, gamma, Gaussian blur, motion blur, down-up resampling,
+    noise, JPEG.
     """
     import cv2
 
     x = image.astype(np.float32)
+    if config.shadow > 0 and rng.random() < config.shadow:
+        bands = random_shadow_bands(rng, *x.shape[:2], config.shadow_depth)
+        x = x * shadow_band_gain(*x.shape[:2], bands)[..., None]
     # Colour constancy first, in the camera's (linear-ish) space, as a camera's white balance acts.
     # Each option draws only when it is on, so recipes without it keep their random stream.
     if config.white_balance > 0 and rng.random() < config.white_balance:
@@ -494,6 +500,60 @@ def _resize(array: np.ndarray, size: int, nearest: bool = False) -> np.ndarray:
         parts = [array[..., i : i + 3] for i in range(0, array.shape[2], 3)]
         return np.concatenate([_resize(part, size, nearest) for part in parts], axis=-1)
     return cv2.resize(array, (size, size), interpolation=mode)
+
+
+def shadow_band_gain(
+    height: int,
+    width: int,
+    bands: list[tuple[float, float, float, float, float]],
+) -> np.ndarray:
+    """(H, W) float32 illumination gain of straight cast shadows (poles, masts, wires, bridges).
+
+    Each band is (angle_deg, offset_px, width_px, penumbra_px, gain): the pixels within
+    ``width_px / 2`` of the line through the image centre shifted by ``offset_px`` along its
+    normal at ``angle_deg`` (0 = a vertical band) get ``gain`` in (0, 1]; a linear ramp of
+    ``penumbra_px`` softens the edge, as a shadow's half-shadow does. Overlapping bands multiply.
+    Multiply an image by it (`photometric` does, for ``augment.shadow``).
+    """
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
+    ys -= (height - 1) / 2.0
+    xs -= (width - 1) / 2.0
+    out = np.ones((height, width), np.float32)
+    for angle_deg, offset_px, width_px, penumbra_px, gain in bands:
+        if not 0.0 < gain <= 1.0 or width_px <= 0 or penumbra_px < 0:
+            band = (angle_deg, offset_px, width_px, penumbra_px, gain)
+            raise ValueError(f"bad shadow band {band}: width > 0, penumbra >= 0, gain in (0, 1]")
+        angle = math.radians(angle_deg)
+        distance = np.abs(xs * math.cos(angle) + ys * math.sin(angle) - offset_px)
+        inside = np.clip((width_px / 2.0 - distance) / max(penumbra_px, 1e-3) + 0.5, 0.0, 1.0)
+        out *= 1.0 - (1.0 - gain) * inside
+    return out
+
+
+def random_shadow_bands(
+    rng: np.random.Generator, height: int, width: int, max_depth: float
+) -> list[tuple[float, float, float, float, float]]:
+    """1-3 random shadow bands for `shadow_band_gain`.
+
+    Any angle, 3-40 % of the image's longer side wide, a penumbra of 0.5 px up to a quarter of
+    the band, gain in [1 - max_depth, 0.85].
+    """
+    if not 0.15 < max_depth < 1.0:
+        raise ValueError(f"max_depth must be in (0.15, 1), got {max_depth}")
+    side = float(max(height, width))
+    bands = []
+    for _ in range(int(rng.integers(1, 4))):
+        band_width = side * rng.uniform(0.03, 0.4)
+        bands.append(
+            (
+                float(rng.uniform(0.0, 180.0)),
+                float(rng.uniform(-0.5, 0.5) * side),
+                float(band_width),
+                float(rng.uniform(0.5, max(0.5, band_width / 4.0))),
+                float(rng.uniform(1.0 - max_depth, 0.85)),
+            )
+        )
+    return bands
 
 
 def random_blob(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
@@ -689,7 +749,10 @@ class PatchBatches:
                 )
 
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One (image, target, loss_mask) triple: (s, s, 3) uint8, (s, s) uint8, (s, s) uint8."""
+        """One (image, target, loss_mask) triple: (s, s, 3) uint8, (s, s) uint8, (s, s) uint8.
+
+        The loss mask is float32 loss weights instead when ``sampling.object_weight`` != 1.
+        """
         s = self.sampling.sub_crop
         # No draw at all without object crops: recipes without them keep their random stream.
         if len(self.pools.object_images) and rng.random() < self.sampling.object_fraction:
@@ -701,7 +764,9 @@ class PatchBatches:
             window = (slice(top, top + side), slice(left, left + side))
             labels = _resize(object_labels[window], s, nearest=True)
             image = _resize(self.pools.object_images[k][window], s).copy()
-            return self._finish(image, (labels == 1).astype(np.uint8), labels > 0, rng)
+            weight = (labels > 0).astype(np.float32)
+            weight[labels == 2] = self.sampling.object_weight
+            return self._finish(image, (labels == 1).astype(np.uint8), weight, rng)
         i = int(rng.integers(len(self.pools.images)))
         side = self._window_side(rng)
         top, left = _window(rng, self.pools.masks[i], side)
@@ -751,8 +816,13 @@ class PatchBatches:
     def _finish(
         self, image: np.ndarray, target: np.ndarray, loss_mask: np.ndarray, rng: np.random.Generator
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Flip and photometric augmentation, alike for every kind of sample."""
-        loss_mask = loss_mask.astype(np.uint8)
+        """Flip and photometric augmentation, alike for every kind of sample.
+
+        The loss mask comes back as uint8 {0, 1}, or as float32 weights when
+        ``sampling.object_weight`` != 1 (so that a batch stacks one dtype).
+        """
+        weighted = self.sampling.object_weight != 1.0
+        loss_mask = loss_mask.astype(np.float32 if weighted else np.uint8)
         if rng.random() < self.augment.flip:
             image, target, loss_mask = image[:, ::-1], target[:, ::-1], loss_mask[:, ::-1]
         if self.paired:
@@ -764,10 +834,12 @@ class PatchBatches:
         images, targets, masks = zip(
             *(self.sample(rng) for _ in range(self.batch_size)), strict=True
         )
+        masks = np.ascontiguousarray(np.stack(masks))
+        weighted = self.sampling.object_weight != 1.0
         return SegmentationBatch(
             images=torch.from_numpy(np.stack(images)),
             target=torch.from_numpy(np.ascontiguousarray(np.stack(targets))),
-            loss_mask=torch.from_numpy(np.ascontiguousarray(np.stack(masks)).astype(bool)),
+            loss_mask=torch.from_numpy(masks if weighted else masks.astype(bool)),
         )
 
 

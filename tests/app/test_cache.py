@@ -46,8 +46,7 @@ def test_the_sidebar_offers_patchdiffs_but_teach_keeps_the_local_detectors(app_e
     from core.io.weights import user_weights_dir
 
     write_global_weights(user_weights_dir())
-    cache.local_weight_names.clear()
-    cache.detector_weight_names.clear()
+    cache.forget_weight_lists()
     assert "patchdiff_test" in cache.detector_weight_names()
     assert "patchdiff_test" not in cache.local_weight_names()
     assert "ae_test" not in cache.detector_weight_names()  # an auto-encoder is not a detector
@@ -60,7 +59,7 @@ def test_the_sidebar_offers_the_error_baselines_of_installed_autoencoders(app_en
 
     write_global_weights(user_weights_dir(), patchdiff=False)
     monkeypatch.setitem(reconstruction.ERROR_DETECTORS, "ae_test_error", ("ae_test", "abs"))
-    cache.detector_weight_names.clear()
+    cache.forget_weight_lists()
     names = cache.detector_weight_names()
     assert "ae_test_error" in names and names[-1] == "ae_test_error"  # after the local ones
     assert "ae_mse_error" not in names  # its auto-encoder, ae_mse, is not installed here

@@ -27,6 +27,16 @@ def test_equals_cross_entropy_with_ignore_index():
     assert masked_cross_entropy(logits, target, mask).item() == pytest.approx(reference.item())
 
 
+def test_float_weights_give_torchs_class_weighted_mean():
+    # Weights that depend only on the class equal torch's own class-weighted cross-entropy.
+    torch.manual_seed(0)
+    logits = torch.randn(2, 2, 6, 6)
+    target = torch.randint(0, 2, (2, 6, 6))
+    weights = torch.where(target == 0, 3.0, 1.0)
+    reference = F.cross_entropy(logits, target, weight=torch.tensor([3.0, 1.0]))
+    assert masked_cross_entropy(logits, target, weights).item() == pytest.approx(reference.item())
+
+
 def test_empty_mask_gives_zero_with_a_gradient():
     logits = torch.randn(1, 2, 4, 4, requires_grad=True)
     loss = masked_cross_entropy(

@@ -203,6 +203,30 @@ def test_obstacle_halo_relabels_only_nearby_rail():
         PatchSamplingConfig(obstacle_halo=-1)
 
 
+def test_object_weight_weighs_only_the_obstacle_pixels():
+    from core.train.data import PatchPools
+
+    labels = np.zeros((1, 16, 16), np.uint8)
+    labels[0, :, 4:12] = 1
+    labels[0, 6:10, 6:10] = 2  # a 4x4 obstacle on the rails
+    images = np.zeros((1, 16, 16, 3), np.uint8)
+    pools = PatchPools(images, labels, images, {}, object_images=images, object_masks=labels)
+    sampling = PatchSamplingConfig(
+        sub_crop=16, scale_jitter=0.0, object_fraction=1.0, object_weight=4.0
+    )
+    batches = PatchBatches(pools, sampling, NO_AUGMENT, 2, 0)
+    _, target, weight = batches.sample(np.random.default_rng(0))
+    assert weight.dtype == np.float32
+    assert (weight[labels[0] == 2] == 4.0).all() and (weight[labels[0] == 1] == 1.0).all()
+    assert (weight[labels[0] == 0] == 0.0).all() and (target[labels[0] == 2] == 0).all()
+    batch = batches(0)
+    assert batch.loss_mask.dtype == torch.float32 and float(batch.loss_mask.sum()) == 2 * (
+        16 * 8 - 16 + 16 * 4
+    )
+    with pytest.raises(ValueError, match="object_weight"):
+        PatchSamplingConfig(object_weight=0.0)
+
+
 def test_object_windows_keep_the_obstacle_in_view():
     from core.train.data import PatchPools
 
@@ -438,3 +462,45 @@ def test_softness_augmentations_lower_the_laplacian_variance():
 def test_bad_colour_options_are_refused(field, value):
     with pytest.raises(ValueError, match=f"augment.{field}"):
         AugmentConfig(**{field: value})
+
+
+def test_shadow_band_gain_darkens_the_band_only():
+    from core.train.data import shadow_band_gain
+
+    gain = shadow_band_gain(21, 21, [(0.0, 0.0, 5.0, 0.0, 0.4)])  # a vertical band, 5 px wide
+    assert gain.shape == (21, 21) and gain.dtype == np.float32
+    assert np.allclose(gain[:, 8:13], 0.4) and np.allclose(gain[:, :8], 1.0)
+    assert np.allclose(gain[:, 13:], 1.0)
+    soft = shadow_band_gain(21, 21, [(90.0, 0.0, 5.0, 4.0, 0.4)])  # horizontal, soft edge
+    assert np.allclose(soft[10], 0.4) and np.allclose(soft[0], 1.0)
+    assert 0.4 < soft[13, 0] < 1.0  # the half-shadow between
+    crossed = shadow_band_gain(21, 21, [(0.0, 0.0, 5.0, 0.0, 0.5), (90.0, 0.0, 5.0, 0.0, 0.5)])
+    assert np.isclose(crossed[10, 10], 0.25)  # overlapping shadows multiply
+    with pytest.raises(ValueError, match="shadow band"):
+        shadow_band_gain(8, 8, [(0.0, 0.0, 2.0, 0.0, 0.0)])
+
+
+def test_random_shadow_bands_are_seeded_and_in_range():
+    from core.train.data import random_shadow_bands
+
+    first = random_shadow_bands(np.random.default_rng(3), 64, 96, 0.6)
+    assert first == random_shadow_bands(np.random.default_rng(3), 64, 96, 0.6)
+    assert 1 <= len(first) <= 3
+    for _, offset, width, penumbra, gain in first:
+        assert abs(offset) <= 48 and 0.03 * 96 <= width <= 0.4 * 96
+        assert 0.5 <= penumbra <= max(0.5, width / 4) and 0.4 <= gain <= 0.85
+    with pytest.raises(ValueError, match="max_depth"):
+        random_shadow_bands(np.random.default_rng(0), 8, 8, 1.0)
+
+
+def test_shadow_augmentation_only_darkens_and_draws_nothing_when_off():
+    image = np.full((48, 48, 3), 160, np.uint8)
+    plain = AugmentConfig(flip=0, colour=0, gamma=0, blur=0, noise=0, jpeg=0)
+    shaded = photometric(image, np.random.default_rng(0), replace(plain, shadow=1.0))
+    assert (shaded <= 160).all() and (shaded < 120).any() and (shaded == 160).any()
+    rng, reference = np.random.default_rng(0), np.random.default_rng(0)
+    assert np.array_equal(photometric(image, rng, plain), image)
+    reference.random(3)  # the blur, noise and JPEG coins, drawn whatever their probability
+    assert rng.random() == reference.random()  # shadow 0 draws nothing
+    with pytest.raises(ValueError, match="shadow_depth"):
+        AugmentConfig(shadow_depth=1.0)
