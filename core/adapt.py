@@ -88,6 +88,8 @@ class AdaptSettings:
         variants: obstacle pastes per crop box of an adaptation frame.
         holdout_variants: the same for held-out frames.
         crop_scale: (low, high) zoom of the seed's crop side per paste (as `core data fishy`).
+        far_bias: foot points of the pastes drawn in proportion to d^-far_bias (d: rail
+            distance there; `core.data.synth.write_fishy_frames`); 0 = every image row alike.
         obstacles: optional folder of RGBA cut-outs (PNG with alpha) pasted beside the
             procedural ones ("" for none).
         bank_size: procedural cut-outs drawn for the line's crops (each costs ~0.1 s to draw).
@@ -113,6 +115,7 @@ class AdaptSettings:
     variants: int = 6
     holdout_variants: int = 2
     crop_scale: tuple[float, float] = (0.7, 2.4)
+    far_bias: float = 0.0
     obstacles: str = ""
     bank_size: int = 200
     world: bool = True
@@ -133,6 +136,8 @@ class AdaptSettings:
             raise ValueError(f"lr must be positive, got {self.lr}")
         if not self.anchor >= 0:
             raise ValueError(f"anchor must be >= 0, got {self.anchor}")
+        if not 0.0 <= self.far_bias <= 4.0:
+            raise ValueError(f"far_bias must be in [0, 4], got {self.far_bias}")
 
     @property
     def folder(self) -> Path:
@@ -311,6 +316,7 @@ def write_line_set(
     seed: int,
     variants: int,
     crop_scale: tuple[float, float],
+    far_bias: float = 0.0,
 ) -> dict[str, Any]:
     """FishyRails crops of `frames` in `out_dir` (see `core.data.synth.write_fishy_frames`).
 
@@ -329,6 +335,7 @@ def write_line_set(
         seed=seed,
         variants=variants,
         crop_scale=crop_scale,
+        far_bias=far_bias,
     )
     if stats.positives == 0:
         raise ValueError(
@@ -597,6 +604,7 @@ def adapt(
         seed=settings.seed,
         variants=settings.variants,
         crop_scale=settings.crop_scale,
+        far_bias=settings.far_bias,
     )
     holdout_stats = write_line_set(
         holdout_frames,
@@ -605,6 +613,7 @@ def adapt(
         seed=settings.seed + 1,
         variants=settings.holdout_variants,
         crop_scale=settings.crop_scale,
+        far_bias=settings.far_bias,
     )
     config = adapt_recipe(base_card, settings, line_dir)
     recipe = parse_recipe(config)

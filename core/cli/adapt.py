@@ -64,6 +64,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="crop zoom range, as `core data fishy --crop-scale` (default 0.7 2.4)",
     )
     parser.add_argument(
+        "--far-bias",
+        type=float,
+        default=0.0,
+        help="draw obstacle feet in proportion to d^-P, d the rail distance (default 0: every "
+        "image row alike; 1: log-uniform in distance)",
+    )
+    parser.add_argument(
         "--obstacles", default="", help="folder of RGBA cut-outs (PNG) pasted beside the bank's"
     )
     parser.add_argument(
@@ -101,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
         anchor=args.anchor,
         variants=args.variants,
         crop_scale=tuple(args.crop_scale),
+        far_bias=args.far_bias,
         obstacles=args.obstacles,
         bank_size=args.bank_size,
         world=not args.no_world,

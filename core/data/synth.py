@@ -427,6 +427,8 @@ class _CropPaste:
         points: (N, 2) main-track midpoints in frame px; distances: (N,) rail distance there, px.
         frame_size: (width, height) of the frame.
         job: attempts, positive rule and paste config (a `_FishyJob`; its `out` is the crop side).
+        far_bias: foot points are drawn with probability proportional to distance^-far_bias
+            (0: every point alike).
     """
 
     box: CropBox
@@ -434,6 +436,7 @@ class _CropPaste:
     distances: np.ndarray
     frame_size: tuple[int, int]
     job: _FishyJob
+    far_bias: float = 0.0
 
     def into(
         self, image: np.ndarray, rail_mask: np.ndarray, bank, rng: np.random.Generator
@@ -455,7 +458,11 @@ class _CropPaste:
         needed = max(job.min_obstacle_px, job.min_rail_fraction * float(rail_mask.sum()))
         rejected = 0
         for _ in range(job.attempts):
-            j = int(feet[int(rng.integers(len(feet)))])
+            if self.far_bias:
+                weights = self.distances[feet] ** -self.far_bias
+                j = int(feet[int(rng.choice(len(feet), p=weights / weights.sum()))])
+            else:  # the seed's uniform draw, and its random stream
+                j = int(feet[int(rng.integers(len(feet)))])
             mx, my = self.points[j]
             obstacle = bank.sample(rng)
             pasted = paste_obstacle(
@@ -754,6 +761,7 @@ def write_fishy_frames(
     min_rail_fraction: float = 0.01,
     attempts: int = 6,
     config: PasteConfig | None = None,
+    far_bias: float = 0.0,
     progress: Callable[[int, int], None] | None = None,
 ) -> FishyStats:
     """FishyRails from your own frames and rail masks (no polylines needed), folder format.
@@ -778,6 +786,11 @@ def write_fishy_frames(
         min_rail_fraction: ... and at least this fraction of the crop's rail pixels.
         attempts: pasting tries per paste.
         config: PasteConfig.
+        far_bias: p of a foot-point draw proportional to d^-p, d the rail distance there. The
+            mask gives one foot point per image row, so 0 (every row alike) puts obstacles
+            nearer the camera than `write_fishy` does on the world's rail polylines, whose points
+            crowd together far away; 1 (log-uniform in distance) matches those sets' spread of
+            d (docs/BENCHMARKS.md, sixteenth session).
         progress: called with (frames done, frames total) when `frames` has a length.
 
     Returns:
@@ -787,6 +800,8 @@ def write_fishy_frames(
 
     if variants < 1:
         raise ValueError(f"variants must be >= 1, got {variants}")
+    if not 0.0 <= far_bias <= 4.0:
+        raise ValueError(f"far_bias must be in [0, 4], got {far_bias}")
     job = _FishyJob(
         seed,
         (0, 0),
@@ -820,7 +835,7 @@ def write_fishy_frames(
                     continue
                 clean = cut_crop(image, box, out)
                 crop_mask = (cut_crop(rail_mask, box, out, nearest=True) > 0).astype(np.uint8)
-                paste = _CropPaste(box, points, profile.widths, (width, height), job)
+                paste = _CropPaste(box, points, profile.widths, (width, height), job, far_bias)
                 hit, rejected = paste.into(clean, crop_mask, bank, rng)
                 writer.stats.rejected += rejected
                 if hit is None:
@@ -847,6 +862,7 @@ def write_fishy_frames(
             "out": out,
             "variants": variants,
             "crop_scale": list(crop_scale),
+            "far_bias": float(far_bias),
         }
     )
 

@@ -125,6 +125,8 @@ def test_settings_refuse_bad_values(tmp_path):
         AdaptSettings(out=tmp_path / "x.safetensors", holdout=1.0)
     with pytest.raises(ValueError, match="anchor"):
         AdaptSettings(out=tmp_path / "x.safetensors", anchor=-0.01)
+    with pytest.raises(ValueError, match="far_bias"):
+        AdaptSettings(out=tmp_path / "x.safetensors", far_bias=5.0)
 
 
 def test_folder_objects_join_objects_and_positives(tmp_path):

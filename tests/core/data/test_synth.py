@@ -200,3 +200,24 @@ def test_write_fishy_heldout_world_style_is_recorded(tmp_path):
     assert json.loads((tmp_path / "held" / "stats.json").read_text())["world_style"] == "heldout"
     with pytest.raises(ValueError, match="world_style"):
         synth.write_fishy(tmp_path / "bad", 1, 5, world_style="test")
+
+
+def test_own_frames_far_bias_places_obstacles_further_away(tmp_path):
+    # A straight track narrowing to a horizon at 35 %: one foot point per mask row.
+    width, height = 480, 270
+    image = np.random.default_rng(0).integers(60, 160, (height, width, 3), dtype=np.uint8)
+    mask = np.zeros((height, width), np.uint8)
+    pair = _geometry(FakeSpec(3, width, height))[0]
+    cv2.fillPoly(mask, [np.concatenate([pair.left, pair.right[::-1]]).astype(np.int32)], 1)
+    frames = [(f"f{i}", image, mask) for i in range(3)]
+
+    def feet(out, far_bias):
+        synth.write_fishy_frames(frames, out, bank=_bank(), seed=0, variants=12, far_bias=far_bias)
+        records = json.loads((out / "index.json").read_text())
+        assert json.loads((out / "stats.json").read_text())["far_bias"] == far_bias and records
+        return np.array([r["rail_distance_px"] for r in records])
+
+    uniform, far = feet(tmp_path / "uniform", 0.0), feet(tmp_path / "far", 2.0)
+    assert np.median(far) < 0.85 * np.median(uniform)  # smaller d: further from the camera
+    with pytest.raises(ValueError, match="far_bias"):
+        synth.write_fishy_frames(frames, tmp_path / "bad", bank=_bank(), seed=0, far_bias=-1)
