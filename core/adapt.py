@@ -629,6 +629,17 @@ def adapt(
             "holdout": [f.name for f in holdout_frames],
         },
         "mask_sources": sorted({f.mask_source for f in frames}),
+        # How the line's crops were made: the recipe beside the weights covers the training only.
+        "pasting": {
+            "variants": settings.variants,
+            "holdout_variants": settings.holdout_variants,
+            "crop_scale": list(settings.crop_scale),
+            "far_bias": settings.far_bias,
+            "bank_size": settings.bank_size,
+            "obstacles": settings.obstacles,
+            "holdout": settings.holdout,
+            "seed": settings.seed,
+        },
         "line_crops": line_stats["positives"],
         "holdout_crops": holdout_stats["positives"],
         "before": before,

@@ -789,8 +789,9 @@ def write_fishy_frames(
         far_bias: p of a foot-point draw proportional to d^-p, d the rail distance there. The
             mask gives one foot point per image row, so 0 (every row alike) puts obstacles
             nearer the camera than `write_fishy` does on the world's rail polylines, whose points
-            crowd together far away; 1 (log-uniform in distance) matches those sets' spread of
-            d (docs/BENCHMARKS.md, sixteenth session).
+            crowd together far away. The draw is made within each crop box; on the stand-in
+            line, 2 brings the spread of d close to those sets' (docs/BENCHMARKS.md, sixteenth
+            session).
         progress: called with (frames done, frames total) when `frames` has a length.
 
     Returns:

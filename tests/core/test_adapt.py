@@ -176,6 +176,7 @@ def test_adapt_end_to_end_writes_weights_card_recipe_and_table(tmp_path, monkeyp
     loaded = load_weights(out)  # sha256 checked against the card
     card = loaded.card
     assert card["adapt"]["base"] == "local_rf21"
+    assert card["adapt"]["pasting"]["variants"] == 1 and card["adapt"]["pasting"]["far_bias"] == 0
     assert len(card["adapt"]["frames"]["holdout"]) == 3
     assert card["adapt"]["before"]["n"] == card["adapt"]["after"]["n"] > 0
     picked = (result.after["k_pick"], result.after["theta_pick"])
