@@ -457,10 +457,12 @@ class _CropPaste:
         feet = _foot_candidates(box, self.points, self.distances)
         needed = max(job.min_obstacle_px, job.min_rail_fraction * float(rail_mask.sum()))
         rejected = 0
+        if self.far_bias:
+            weights = self.distances[feet] ** -self.far_bias
+            weights /= weights.sum()
         for _ in range(job.attempts):
             if self.far_bias:
-                weights = self.distances[feet] ** -self.far_bias
-                j = int(feet[int(rng.choice(len(feet), p=weights / weights.sum()))])
+                j = int(feet[int(rng.choice(len(feet), p=weights))])
             else:  # the seed's uniform draw, and its random stream
                 j = int(feet[int(rng.integers(len(feet)))])
             mx, my = self.points[j]

@@ -733,6 +733,8 @@ class PatchBatches:
             raise ValueError("sampling.pasted_fraction is not supported for PatchDiff pairs")
         self.pools = pools
         self.sampling = sampling
+        # Float loss weights instead of a bool mask only when obstacle pixels weigh differently.
+        self.weighted = sampling.object_weight != 1.0
         self.augment = augment
         self.batch_size = batch_size
         self.seed = seed
@@ -821,8 +823,7 @@ class PatchBatches:
         The loss mask comes back as uint8 {0, 1}, or as float32 weights when
         ``sampling.object_weight`` != 1 (so that a batch stacks one dtype).
         """
-        weighted = self.sampling.object_weight != 1.0
-        loss_mask = loss_mask.astype(np.float32 if weighted else np.uint8)
+        loss_mask = loss_mask.astype(np.float32 if self.weighted else np.uint8)
         if rng.random() < self.augment.flip:
             image, target, loss_mask = image[:, ::-1], target[:, ::-1], loss_mask[:, ::-1]
         if self.paired:
@@ -835,11 +836,10 @@ class PatchBatches:
             *(self.sample(rng) for _ in range(self.batch_size)), strict=True
         )
         masks = np.ascontiguousarray(np.stack(masks))
-        weighted = self.sampling.object_weight != 1.0
         return SegmentationBatch(
             images=torch.from_numpy(np.stack(images)),
             target=torch.from_numpy(np.ascontiguousarray(np.stack(targets))),
-            loss_mask=torch.from_numpy(masks if weighted else masks.astype(bool)),
+            loss_mask=torch.from_numpy(masks if self.weighted else masks.astype(bool)),
         )
 
 
