@@ -51,6 +51,10 @@ MIN_RAILMASK_FRAMES = 20
 # L2-SP strength toward the base weights: on the stand-in line it halved the in-distribution F1
 # loss of plain fine-tuning at the same gain on the line (docs/BENCHMARKS.md, fourteenth session).
 ANCHOR = 0.01
+# The second member the Train page offers for an ensemble (`AdaptSettings.ensemble`): the widest
+# receptive field, whose errors differ most from local_rf21's (docs/BENCHMARKS.md, seventeenth
+# session).
+ENSEMBLE_PARTNER = "local_rf51"
 # A held-out set of a few dozen crops cannot rank (K, θ) settings closer than this in F1.
 SETTING_TOLERANCE = 0.02
 
@@ -103,6 +107,10 @@ class AdaptSettings:
             on the local card as its ``proposer`` when it beats the shipped one on the held-out
             frames.
         railmask_steps: its fine-tuning steps.
+        ensemble: further local weights adapted the same way on the same crops (each its own
+            member recipe); the result averages them all with `base`
+            (`core.models.ensemble.MeanEnsemble`, ``kind = "ensemble"`` recipe). The "before"
+            row is then the same average of the unadapted weights.
     """
 
     out: Path
@@ -124,8 +132,12 @@ class AdaptSettings:
     work_dir: Path | None = None
     railmask: bool = False
     railmask_steps: int = 300
+    ensemble: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "ensemble", tuple(str(name) for name in self.ensemble))
+        if self.base in self.ensemble or len(set(self.ensemble)) != len(self.ensemble):
+            raise ValueError(f"each ensemble member must be named once: {self.bases}")
         if Path(self.out).suffix != ".safetensors":
             raise ValueError(f"--out must be a .safetensors path, got {self.out}")
         if not 0.0 < self.holdout < 1.0:
@@ -138,6 +150,11 @@ class AdaptSettings:
             raise ValueError(f"anchor must be >= 0, got {self.anchor}")
         if not 0.0 <= self.far_bias <= 4.0:
             raise ValueError(f"far_bias must be in [0, 4], got {self.far_bias}")
+
+    @property
+    def bases(self) -> tuple[str, ...]:
+        """Every base weights adapted: `base` first, then the `ensemble` members."""
+        return (self.base, *self.ensemble)
 
     @property
     def folder(self) -> Path:
@@ -350,7 +367,12 @@ def write_line_set(
 
 
 def adapt_recipe(
-    base_card: dict[str, Any], settings: AdaptSettings, line_folder: Path
+    base_card: dict[str, Any],
+    settings: AdaptSettings,
+    line_folder: Path,
+    *,
+    base: str | None = None,
+    name: str | None = None,
 ) -> dict[str, Any]:
     """The fine-tuning recipe: the base weights' own recipe, retargeted to the line.
 
@@ -358,6 +380,13 @@ def adapt_recipe(
     augmentation apply to the line's crops too), starts from the base weights, trains on the
     line's crops (``data.objects_folder``) with the small `WORLD_MIX`, for `settings.steps` at
     `settings.lr`; the world validation is skipped (the held-out frames replace it).
+
+    Args:
+        base_card: the card of the weights fine-tuned from.
+        settings: the adaptation's settings.
+        line_folder: the line's FishyRails crops (``data.objects_folder``).
+        base: the weights `base_card` belongs to (default `settings.base`).
+        name: the recipe's name (default the stem of `settings.out`).
 
     Raises:
         ValueError: the base card has no resolved PatchClass recipe (not a local detector).
@@ -368,12 +397,12 @@ def adapt_recipe(
             f"{base_card.get('name', 'the base weights')}: not a local detector with a recipe; "
             "adapt needs PatchClass weights (local_rf13 ... local_rf51)"
         )
-    name = Path(settings.out).stem
-    base = base_card.get("name", settings.base)
+    base = base or settings.base
+    name = name or Path(settings.out).stem
     config["recipe"].update(
         name=name,
         seed=settings.seed,
-        description=f"{base} adapted to a line by core adapt ({name})",
+        description=f"{base_card.get('name', base)} adapted to a line by core adapt ({name})",
     )
     data = config["data"]
     data["objects_folder"] = str(line_folder.resolve())
@@ -385,7 +414,7 @@ def adapt_recipe(
         data.update(crops=20, crops_per_scene=2, negatives=60, objects=0, object_twins=False)
     train = config["train"]
     train.update(
-        init_weights=str(_base_path(settings.base)),
+        init_weights=str(_base_path(base)),
         steps=settings.steps,
         lr=settings.lr,
         anchor=settings.anchor,
@@ -396,6 +425,61 @@ def adapt_recipe(
         log_every=10,
     )
     return config
+
+
+def ensemble_recipe(
+    base_cards: list[dict[str, Any]], settings: AdaptSettings, line_folder: Path
+) -> dict[str, Any]:
+    """An ``kind = "ensemble"`` recipe over one `adapt_recipe` per base, each written beside it.
+
+    The member recipes go to ``OUT_STEM.mI.toml`` (absolute paths in the ensemble recipe, like
+    ``data.objects_folder``); every member trains on the same line crops with the same settings.
+
+    Returns:
+        The ensemble recipe as a dict (`core.config.to_toml` writes it).
+    """
+    from core.config import to_toml
+    from core.io.images import write_text
+
+    out = Path(settings.out)
+    configs = [  # every base checked before a member recipe is written
+        adapt_recipe(card, settings, line_folder, base=base, name=f"{out.stem}.m{i}")
+        for i, (base, card) in enumerate(zip(settings.bases, base_cards, strict=True))
+    ]
+    members = []
+    for i, (config, card) in enumerate(zip(configs, base_cards, strict=True)):
+        path = out.with_name(f"{config['recipe']['name']}.toml")
+        header = (
+            f"Written by core adapt: member {i + 1} of {len(base_cards)} of {out.stem}.toml, "
+            f"{card.get('name', settings.bases[i])} fine-tuned on the line's crops."
+        )
+        write_text(path, to_toml(config, header))
+        members.append(str(path.resolve()))
+    first = base_cards[0]["resolved_config"]
+    return {
+        "recipe": {
+            "name": out.stem,
+            "kind": "ensemble",
+            "seed": settings.seed,
+            "description": f"{' + '.join(settings.bases)} adapted to a line by core adapt and "
+            f"averaged ({out.stem})",
+        },
+        "ensemble": {"members": members, "threads": settings.threads},
+        "eval": dict(first.get("eval") or {}),
+    }
+
+
+def base_detector(settings: AdaptSettings):
+    """The "before" detector: `settings.base`, or the average of every base when an ensemble."""
+    from core.detect.pipeline import LocalDetector
+    from core.io.weights import load_card, load_weights
+    from core.models.ensemble import ensemble_of
+
+    if not settings.ensemble:
+        return LocalDetector.from_weights(settings.base)
+    model = ensemble_of([load_weights(base).model for base in settings.bases]).eval()
+    card = {"model": "ensemble", "localise": load_card(settings.base).get("localise") or {}}
+    return LocalDetector(model, card, name=" + ".join(settings.bases))
 
 
 def _base_path(base: str) -> Path:
@@ -591,10 +675,17 @@ def adapt(
     adapt_frames, holdout_frames = split_frames(
         frames, settings.holdout, settings.min_holdout, settings.seed
     )
-    base_card = load_card(settings.base)
+    base_cards = [load_card(base) for base in settings.bases]
+    base_card = base_cards[0]
+    line_dir, holdout_dir = work / "line_crops", work / "holdout_crops"
+    # The recipe first: weights that are not local are refused before any pasting.
+    if settings.ensemble:
+        config = ensemble_recipe(base_cards, settings, line_dir)
+    else:
+        config = adapt_recipe(base_card, settings, line_dir)
+    recipe = parse_recipe(config)
     bank = obstacle_bank(settings.seed, settings.bank_size, settings.obstacles)
     say({"phase": "data", "message": f"pasting obstacles on {len(adapt_frames)} frames' crops"})
-    line_dir, holdout_dir = work / "line_crops", work / "holdout_crops"
     for folder in (line_dir, holdout_dir):
         _clear_set(folder)
     line_stats = write_line_set(
@@ -615,15 +706,14 @@ def adapt(
         crop_scale=settings.crop_scale,
         far_bias=settings.far_bias,
     )
-    config = adapt_recipe(base_card, settings, line_dir)
-    recipe = parse_recipe(config)
     localise = base_card.get("localise") or {}
     default = (int(localise.get("density_kernel", 11)), float(localise.get("threshold", 0.9)))
-    say({"phase": "eval", "message": f"scoring {settings.base} on the held-out frames"})
-    base_detector = LocalDetector.from_weights(settings.base)
-    before = holdout_metrics(base_detector, holdout_dir, recipe.eval, default)
+    before_detector = base_detector(settings)
+    say({"phase": "eval", "message": f"scoring {before_detector.name} on the held-out frames"})
+    before = holdout_metrics(before_detector, holdout_dir, recipe.eval, default)
+    names = [card.get("name", base) for card, base in zip(base_cards, settings.bases, strict=True)]
     summary: dict[str, Any] = {
-        "base": base_card.get("name", settings.base),
+        "base": " + ".join(names),
         "frames": {
             "adapt": [f.name for f in adapt_frames],
             "holdout": [f.name for f in holdout_frames],
@@ -656,7 +746,7 @@ def adapt(
 
     def validate(model) -> tuple[dict[str, Any], dict[str, Any]]:
         say({"phase": "eval", "message": "scoring the adapted weights on the held-out frames"})
-        detector = LocalDetector(model.eval(), {"model": recipe.model.name})
+        detector = LocalDetector(model.eval(), {"model": getattr(model, "model_name", "")})
         summary["after"] = holdout_metrics(detector, holdout_dir, recipe.eval, default)
         after = summary["after"]
         # (K, θ) chosen on the held-out frames of the line (`pick_setting`).

@@ -225,7 +225,7 @@ class RecipeInfo:
     """
 
     name: str
-    kind: Literal["patchclass", "railmask", "autoencoder", "patchdiff"]
+    kind: Literal["patchclass", "railmask", "autoencoder", "patchdiff", "ensemble"]
     seed: int = 0
     description: str = ""
 
@@ -726,12 +726,48 @@ class PatchDiffRecipe:
     eval: LocalEvalConfig = LocalEvalConfig()
 
 
-Recipe = PatchClassRecipe | RailMaskRecipe | AutoEncoderRecipe | PatchDiffRecipe
+@dataclass(frozen=True, slots=True)
+class EnsembleMembers:
+    """``[ensemble]``: the PatchClass recipes whose trained networks are averaged.
+
+    Attributes:
+        members: paths of the member recipes (``.toml``, each ``kind = "patchclass"``), absolute
+            or relative to the working directory; at least two. Each is trained in turn by the
+            one training loop, then their class probabilities are averaged
+            (`core.models.ensemble.MeanEnsemble`).
+        threads: torch intra-op threads while the members are scored together.
+    """
+
+    members: tuple[str, ...]
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        if len(self.members) < 2:
+            raise ValueError(f"ensemble.members needs at least two recipes, got {self.members}")
+        if self.threads < 1:
+            raise ValueError("ensemble.threads must be >= 1")
+
+
+@dataclass(frozen=True, slots=True)
+class EnsembleRecipe:
+    """A mean ensemble of PatchClass networks (``kind = "ensemble"``), e.g. from `core adapt`.
+
+    The card's world validation, when no other is given, uses the first member's ``[data]``
+    (its FishyRails validation set) with this recipe's ``[eval]`` grid.
+    """
+
+    recipe: RecipeInfo
+    ensemble: EnsembleMembers
+    eval: LocalEvalConfig = LocalEvalConfig()
+
+
+Recipe = PatchClassRecipe | RailMaskRecipe | AutoEncoderRecipe | PatchDiffRecipe | EnsembleRecipe
 RECIPE_KINDS: dict[str, type] = {
     "patchclass": PatchClassRecipe,
     "railmask": RailMaskRecipe,
     "autoencoder": AutoEncoderRecipe,
     "patchdiff": PatchDiffRecipe,
+    "ensemble": EnsembleRecipe,
 }
 
 

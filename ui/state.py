@@ -492,6 +492,7 @@ TRAIN_STEPS = "train_steps"
 TRAIN_PROPOSE = "train_propose"
 TRAIN_WORLD = "train_world"
 TRAIN_RAILMASK = "train_railmask"
+TRAIN_ENSEMBLE = "train_ensemble"
 TRAIN_START = "train_start"
 TRAIN_STOP = "train_stop"
 TRAIN_DISMISS = "train_dismiss"
@@ -539,8 +540,11 @@ def start_adaptation(
     propose: bool,
     world: bool,
     railmask: bool = False,
+    ensemble: tuple[str, ...] = (),
 ) -> BackgroundJob:
     """Start ``python -m core adapt`` writing ``NAME.safetensors`` among the user's weights.
+
+    `ensemble` names further local weights adapted alongside `base` and averaged with it.
 
     Raises:
         TrainingBusy: another adaptation runs on this server.
@@ -559,6 +563,8 @@ def start_adaptation(
     args += ["--propose"] if propose else []
     args += [] if world else ["--no-world"]
     args += ["--railmask"] if railmask else []
+    for member in ensemble:
+        args += ["--ensemble", str(resolve_weights(member))]
     job = start_job(
         "adapt",
         args,

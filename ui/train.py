@@ -14,6 +14,7 @@ from pathlib import Path
 
 import streamlit as st
 
+from core.adapt import ENSEMBLE_PARTNER
 from ui import cache, common, state
 
 # A weights name becomes a file name and a URL value: keep it plain.
@@ -30,6 +31,7 @@ class AdaptRequest:
     propose: bool
     world: bool
     railmask: bool = False
+    ensemble: tuple[str, ...] = ()
 
 
 def frames_picker() -> Path | None:
@@ -73,7 +75,8 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
         value=800,  # core.adapt.AdaptSettings.steps
         step=20,
         key=state.TRAIN_STEPS,
-        help="About 1.5 steps per second on 2 CPU cores: 800 steps take about 9 minutes.",
+        help="About 1.5 steps per second on 2 CPU cores: 800 steps take about 9 minutes, and "
+        f"about 15 with {ENSEMBLE_PARTNER} averaged in (720 steps fit in 15).",
     )
     propose = st.checkbox(
         "Propose the rail masks that are missing (rail-mask proposer)",
@@ -92,6 +95,16 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
         help="The adapted detector then proposes its masks with it, where it beats the shipped "
         "proposer on the held-out frames.",
     )
+    ensemble: tuple[str, ...] = ()
+    if base != ENSEMBLE_PARTNER and st.checkbox(
+        f"Also adapt {ENSEMBLE_PARTNER} and average the two maps (about twice the time)",
+        value=False,
+        key=state.TRAIN_ENSEMBLE,
+        help="Two receptive fields err in different places: on the stand-in line the average "
+        "of the adapted local_rf21 and local_rf51 found more obstacles than either alone "
+        "(docs/BENCHMARKS.md). Scoring then costs both networks.",
+    ):
+        ensemble = (ENSEMBLE_PARTNER,)
     if not _NAME.match(name):
         st.error("A name is 1-64 letters, digits, '-' or '_', starting with a letter or digit.")
         return None
@@ -100,7 +113,9 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
         return None
     if frames_dir is None:
         return None
-    return AdaptRequest(frames_dir, name, int(steps), bool(propose), bool(world), bool(railmask))
+    return AdaptRequest(
+        frames_dir, name, int(steps), bool(propose), bool(world), bool(railmask), ensemble
+    )
 
 
 def adapt_starter(base: str, request: AdaptRequest | None) -> None:
@@ -119,6 +134,7 @@ def adapt_starter(base: str, request: AdaptRequest | None) -> None:
                 propose=request.propose,
                 world=request.world,
                 railmask=request.railmask,
+                ensemble=request.ensemble,
             )
         except (state.TrainingBusy, OSError) as err:
             st.error(str(err))

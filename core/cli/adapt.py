@@ -43,6 +43,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_DETECTOR,
         help=f"weights to start from (default {DEFAULT_DETECTOR})",
     )
+    parser.add_argument(
+        "--ensemble",
+        action="append",
+        default=[],
+        metavar="WEIGHTS",
+        help="also adapt these local weights (repeatable) and average their maps with the "
+        "base's, e.g. --ensemble local_rf51 (one training per member)",
+    )
     parser.add_argument("--steps", type=int, default=800, help="fine-tuning steps")
     parser.add_argument("--lr", type=float, default=0.03, help="peak learning rate")
     parser.add_argument(
@@ -117,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
         work_dir=args.work_dir,
         railmask=args.railmask,
         railmask_steps=args.railmask_steps,
+        ensemble=tuple(args.ensemble),
     )
     sink = ProgressSink(args.progress, args.quiet)
     frames = read_line_frames(args.frames, args.masks, propose=args.propose, progress=sink)

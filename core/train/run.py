@@ -148,13 +148,15 @@ def train_recipe(
     from core.config import to_dict
     from core.io.weights import save_weights
 
-    torch.set_num_threads(recipe.train.threads)
+    section = recipe.ensemble if recipe.recipe.kind == "ensemble" else recipe.train
+    torch.set_num_threads(section.threads)
     began = time.perf_counter()
     trainers = {
         "patchclass": train_patchclass,
         "railmask": train_railmask,
         "autoencoder": train_autoencoder,
         "patchdiff": train_patchdiff,
+        "ensemble": train_ensemble,
     }
     model, card = trainers[recipe.recipe.kind](recipe, run_dir, sink, options, validation)
     card = {
@@ -327,6 +329,74 @@ def _throughput(result, batch_size: int, side: int, precision: str) -> dict[str,
         "image_side_px": side,
         "precision": precision,
     }
+
+
+def train_ensemble(
+    recipe, run_dir: Path, sink, options: TrainOptions, validation: Validation | None = None
+) -> tuple[Any, dict[str, Any]]:
+    """Train each member recipe in turn through `train_recipe`, then average them.
+
+    Each member's weights and card go to ``run_dir / memberI.safetensors`` (its run folder
+    ``run_dir / memberI``); the members are not validated alone, the ensemble is: by
+    `validation`, or on the first member's FishyRails validation set with this recipe's grid.
+
+    Raises:
+        ValueError: a member recipe that is not a PatchClass recipe (named).
+    """
+    import dataclasses
+
+    from core.config import load_recipe
+    from core.io.weights import load_weights
+    from core.models.ensemble import ensemble_of
+
+    paths = recipe.ensemble.members
+    recipes = [load_recipe(path) for path in paths]  # every member checked before any trains
+    for path, member in zip(paths, recipes, strict=True):
+        if member.recipe.kind != "patchclass":
+            raise ValueError(
+                f"ensemble member {path}: a {member.recipe.kind!r} recipe; members must be "
+                'PatchClass recipes (kind = "patchclass")'
+            )
+    members, cards = [], []
+    for i, (path, member) in enumerate(zip(paths, recipes, strict=True)):
+        sink({"phase": "member", "message": f"member {i + 1} of {len(paths)}: {path}"})
+        out = run_dir / f"member{i}.safetensors"
+        train_recipe(
+            member,
+            out,
+            run_dir=run_dir / f"member{i}",
+            sink=sink,
+            options=dataclasses.replace(options, evaluate=False),
+            recipe_reference=str(path),
+        )
+        loaded = load_weights(out)  # the card as written (model, sha256) and the tensors as stored
+        members.append(loaded.model)
+        cards.append(
+            {
+                "recipe": str(path),
+                "weights": str(out.resolve()),
+                "model": loaded.card["model"],
+                "init_weights": member.train.init_weights,
+                "train_time_s": loaded.card["train_time_s"],
+                "sha256": loaded.card["sha256"],
+            }
+        )
+    model = ensemble_of(members)
+    card: dict[str, Any] = {
+        "members": cards,
+        "train_time_s": round(sum(c["train_time_s"] for c in cards), 1),
+        "metrics": {},
+    }
+    if options.evaluate:
+        if validation is not None:
+            metrics, localise = validation(model)
+        else:
+            grid = dataclasses.replace(recipes[0], eval=recipe.eval)
+            metrics, localise = validate_local(model, grid, run_dir, sink)
+        card["metrics"] = metrics
+        if localise is not None:
+            card["localise"] = localise
+    return model, card
 
 
 def validate_local(model, recipe, run_dir: Path, sink) -> tuple[dict, dict | None]:

@@ -124,4 +124,38 @@ def test_train_page_passes_the_form_to_the_adaptation(app_env, monkeypatch):
         True,
         True,
     )
+    assert started["ensemble"] == ()
     assert any("stand-in: nothing started" in e for e in _errors(at))
+    at.checkbox(key="train_ensemble").check().run()
+    at.button(key="train_start").click().run()
+    assert started["ensemble"] == ("local_rf51",)
+
+
+def test_start_adaptation_names_each_ensemble_member_to_core_adapt(app_env, monkeypatch):
+    import types
+
+    import ui.state
+
+    calls = {}
+
+    def fake_start_job(kind, args, **kwargs):
+        calls.update(kind=kind, args=args)
+        return types.SimpleNamespace(process=types.SimpleNamespace(pid=os.getpid()))
+
+    monkeypatch.setattr(ui.state, "start_job", fake_start_job)
+    try:
+        ui.state.start_adaptation(
+            app_env / "line",
+            "two",
+            base="local_rf21",
+            steps=40,
+            propose=True,
+            world=True,
+            ensemble=("local_rf13",),  # the test environment ships local_rf13 and local_rf21
+        )
+    finally:
+        ui.state._adapt_lock().unlink(missing_ok=True)
+    args = calls["args"]
+    assert calls["kind"] == "adapt" and args.count("--ensemble") == 1
+    assert Path(args[args.index("--ensemble") + 1]).name == "local_rf13.safetensors"
+    assert Path(args[args.index("--base") + 1]).name == "local_rf21.safetensors"

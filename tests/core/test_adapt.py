@@ -274,3 +274,66 @@ def test_a_detector_proposes_with_the_proposer_its_card_names(monkeypatch):
     detector.card["proposer"] = "/somewhere/line_railmask.safetensors"
     detector.score(image)
     assert asked == ["railmask", "/somewhere/line_railmask.safetensors"]
+
+
+def test_adapt_with_an_ensemble_trains_each_member_and_averages_them(tmp_path, monkeypatch):
+    from core.config import load_recipe
+    from core.detect.pipeline import LocalDetector
+
+    monkeypatch.setattr("core.train.data.prepare_patch_pools", fake_world)
+    frames = read_line_frames(line_folder(tmp_path, 6))
+    out = tmp_path / "weights" / "my_line.safetensors"
+    settings = AdaptSettings(
+        out=out,
+        steps=2,
+        variants=1,
+        holdout_variants=1,
+        bank_size=12,
+        threads=1,
+        ensemble=("local_rf13",),
+    )
+    result = adapt(frames, settings)
+
+    card = load_weights(out).card
+    assert card["model"] == "ensemble" and card["receptive_field"] == 21
+    assert card["model_config"]["members"] == ["patchclass_k21", "patchclass_k13"]
+    assert card["adapt"]["base"] == "local_rf21 + local_rf13"
+    # One recipe per member beside the weights, each starting from its own base.
+    members = [load_recipe(out.with_name(f"my_line.m{i}.toml")) for i in range(2)]
+    assert [m.model.name for m in members] == ["patchclass_k21", "patchclass_k13"]
+    assert members[1].train.init_weights.endswith("local_rf13.safetensors")
+    assert members[0].data.objects_folder == members[1].data.objects_folder
+    ensemble_recipe = tomllib.loads(out.with_suffix(".toml").read_text())
+    assert ensemble_recipe == card["resolved_config"]
+    assert ensemble_recipe["recipe"]["kind"] == "ensemble"
+    assert [Path(p).name for p in ensemble_recipe["ensemble"]["members"]] == [
+        "my_line.m0.toml",
+        "my_line.m1.toml",
+    ]
+    assert [m["sha256"] for m in card["members"]] == [
+        load_card(m["weights"])["sha256"] for m in card["members"]
+    ]
+    # The ensemble's map is the mean of its trained members' maps.
+    crop = np.asarray(frames[0].image[-96:, 192:288])
+    detectors = [LocalDetector.from_weights(m["weights"]) for m in card["members"]]
+    maps = [detector.score_crops(crop[None]) for detector in detectors]
+    ensemble_map = LocalDetector.from_weights(out).score_crops(crop[None])
+    np.testing.assert_allclose(ensemble_map, np.mean(maps, axis=0), atol=1e-5)
+    assert result.before["n"] == result.after["n"] > 0
+
+
+def test_settings_refuse_an_ensemble_member_named_twice(tmp_path):
+    with pytest.raises(ValueError, match="named once"):
+        AdaptSettings(out=tmp_path / "x.safetensors", ensemble=("local_rf21",))
+    with pytest.raises(ValueError, match="named once"):
+        AdaptSettings(out=tmp_path / "x.safetensors", ensemble=("local_rf51", "local_rf51"))
+
+
+def test_an_ensemble_member_that_is_not_local_is_refused_before_any_pasting(tmp_path):
+    frames = read_line_frames(line_folder(tmp_path, 6))
+    out = tmp_path / "weights" / "x.safetensors"
+    settings = AdaptSettings(out=out, ensemble=("railmask",), threads=1)
+    with pytest.raises(ValueError, match="not a local detector"):
+        adapt(frames, settings)
+    assert not (settings.folder / "line_crops").exists()
+    assert not list(out.parent.glob("*.toml"))  # no member recipe written either

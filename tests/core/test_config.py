@@ -150,3 +150,16 @@ def test_global_recipe_values_are_checked():
         parse_recipe({**base, "loss": {"mse": 1.0}, "sampling": {"sub_crop": 100}})
     with pytest.raises(ValueError, match="missing required key"):
         parse_recipe(base)  # an auto-encoder recipe must say which losses it trains with
+
+
+def test_ensemble_recipes_name_at_least_two_member_recipes():
+    from core.config import EnsembleRecipe
+
+    base = {"recipe": {"name": "e", "kind": "ensemble"}}
+    recipe = parse_recipe({**base, "ensemble": {"members": ["a.toml", "b.toml"]}})
+    assert isinstance(recipe, EnsembleRecipe)
+    assert recipe.ensemble.members == ("a.toml", "b.toml") and recipe.eval.kernels[0] == 7
+    with pytest.raises(ValueError, match="at least two"):
+        parse_recipe({**base, "ensemble": {"members": ["a.toml"]}})
+    with pytest.raises(ValueError, match="missing required key"):
+        parse_recipe(base)

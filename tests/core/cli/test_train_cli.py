@@ -151,3 +151,54 @@ def test_train_autoencoder_then_patchdiff_against_it(tmp_path, no_generation):
     )
     assert pd.card["model_config"]["in_channels"] == 6
     assert "reconstructions" in pd.card["data"]
+
+
+def _member_recipe(tmp_path, name: str, model: str, overrides=TINY) -> str:
+    from core.config import apply_overrides, load_toml, parse_recipe, to_dict, to_toml
+
+    data = load_toml("weights_recipes/local_rf21.toml")
+    data["recipe"]["name"] = name
+    data["model"]["name"] = model
+    recipe = parse_recipe(apply_overrides(type(parse_recipe(data)), data, overrides))
+    path = tmp_path / f"{name}.toml"
+    path.write_text(to_toml(to_dict(recipe)))
+    return str(path)
+
+
+def _ensemble_recipe(path, members: list[str]):
+    from core.config import to_toml
+
+    recipe = {"name": path.stem, "kind": "ensemble"}
+    path.write_text(to_toml({"recipe": recipe, "ensemble": {"members": members, "threads": 1}}))
+    return path
+
+
+def test_train_ensemble_trains_each_member_then_averages(tmp_path, no_generation):
+    members = [
+        _member_recipe(tmp_path, "m0", "patchclass_k13"),
+        _member_recipe(tmp_path, "m1", "patchclass_k21"),
+    ]
+    recipe = _ensemble_recipe(tmp_path / "both.toml", members)
+    out, run_dir = tmp_path / "both.safetensors", tmp_path / "run"
+    args = ["train", str(recipe), "--out", str(out), "--run-dir", str(run_dir)]
+    assert main([*args, "--no-eval", "--quiet"]) == 0
+    card = load_weights(out).card
+    assert card["model"] == "ensemble" and card["receptive_field"] == 21
+    assert [m["recipe"] for m in card["members"]] == members
+    assert [m["model"] for m in card["members"]] == ["patchclass_k13", "patchclass_k21"]
+    assert card["train_time_s"] == round(sum(m["train_time_s"] for m in card["members"]), 1)
+    for i, member in enumerate(card["members"]):  # each member as trained alone, tensor for tensor
+        alone = load_weights(run_dir / f"member{i}.safetensors")
+        assert alone.card["sha256"] == member["sha256"]
+        ensemble_state = load_weights(out).model.members[i].state_dict()
+        assert all(torch.equal(v, ensemble_state[k]) for k, v in alone.model.state_dict().items())
+
+
+def test_train_ensemble_refuses_a_member_that_is_not_local(tmp_path, no_generation, capsys):
+    members = ["weights_recipes/local_rf21.toml", "weights_recipes/railmask.toml"]
+    recipe = _ensemble_recipe(tmp_path / "bad.toml", members)
+    run_dir = tmp_path / "run"
+    args = ["train", str(recipe), "--out", str(tmp_path / "bad.safetensors"), "--quiet"]
+    assert main([*args, "--run-dir", str(run_dir)]) != 0
+    assert "railmask.toml: a 'railmask' recipe" in capsys.readouterr().err
+    assert not run_dir.exists()  # refused before the first member trained
