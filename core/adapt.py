@@ -456,13 +456,14 @@ def ensemble_recipe(
         write_text(path, to_toml(config, header))
         members.append(str(path.resolve()))
     first = base_cards[0]["resolved_config"]
+    pairs = zip(base_cards, settings.bases, strict=True)
+    names = " + ".join(card.get("name", base) for card, base in pairs)
     return {
         "recipe": {
             "name": out.stem,
             "kind": "ensemble",
             "seed": settings.seed,
-            "description": f"{' + '.join(settings.bases)} adapted to a line by core adapt and "
-            f"averaged ({out.stem})",
+            "description": f"{names} adapted to a line by core adapt and averaged ({out.stem})",
         },
         "ensemble": {"members": members, "threads": settings.threads},
         "eval": dict(first.get("eval") or {}),

@@ -735,7 +735,8 @@ class EnsembleMembers:
             or relative to the working directory; at least two. Each is trained in turn by the
             one training loop, then their class probabilities are averaged
             (`core.models.ensemble.MeanEnsemble`).
-        threads: torch intra-op threads while the members are scored together.
+        threads: torch intra-op threads for the ensemble's own validation (each member trains
+            with its recipe's ``train.threads``).
     """
 
     members: tuple[str, ...]

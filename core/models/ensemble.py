@@ -19,7 +19,7 @@ from torch import nn
 
 from core.models.registry import create_model, register_model
 
-# log(0) would give -inf logits; one ulp above zero of float32 keeps them finite.
+# log(0) would give -inf logits; the smallest normal float32 keeps them finite.
 _TINY = torch.finfo(torch.float32).tiny
 
 
