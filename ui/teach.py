@@ -53,11 +53,16 @@ def teach_rail_mask(picture: Picture) -> np.ndarray | None:
 
 
 def receptive_fields(names: list[str]) -> dict[int, str]:
-    """K_p -> weights name for every installed local detector."""
+    """K_p -> weights name for every installed single-network local detector.
+
+    Ensembles (``local_rf21_rf51``, adapted pairs) are left out: their K_p is their widest
+    member's, and the page's squares and maps are one network's each.
+    """
     found = {}
     for name in names:
-        k_p = common._receptive_field(cache.weight_card(name))
-        if k_p:
+        card = cache.weight_card(name)
+        k_p = common._receptive_field(card)
+        if k_p and card.get("model") != "ensemble":
             found.setdefault(k_p, name)
     return dict(sorted(found.items()))
 
@@ -143,6 +148,14 @@ higher AUROC).
 """
 
 
+def _field_label(card: dict) -> str:
+    """"K_p = 21", or "mean of K_p 21 + 51" for an ensemble card."""
+    if card.get("model") == "ensemble":
+        fields = [m.get("model", "").rsplit("_k", 1)[-1] for m in card.get("members", [])]
+        return f"mean of K_p {' + '.join(fields)}"
+    return f"K_p = {common._receptive_field(card)}"
+
+
 def method_comparison(names: list[str]) -> None:
     """The paper's FishyRails numbers next to those measured for RailSight's weights (cards)."""
     st.markdown(METHOD_TEXT)
@@ -155,7 +168,7 @@ def method_comparison(names: list[str]) -> None:
         found = headline_metrics(card)
         rows.append(
             {
-                "method": f"RailSight {name} (K_p = {common._receptive_field(card)})",
+                "method": f"RailSight {name} ({_field_label(card)})",
                 "source": f"measured: {found.get('where') or 'no metrics on the card yet'}",
                 "F1": found.get("f1"),
                 "AUROC": found.get("auroc"),

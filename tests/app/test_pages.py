@@ -234,6 +234,32 @@ def test_teach_page_click_moves_the_patch(app_env):
     assert any("What each network sees" in m.value for m in at.markdown)
 
 
+def test_teach_page_keeps_ensembles_out_of_its_receptive_fields(
+    app_env, stub_weights_dir, tmp_path, monkeypatch
+):
+    import shutil
+
+    import core.io.weights
+    from core.io.weights import load_weights, save_weights
+    from core.models.ensemble import ensemble_of
+    from ui import cache, teach
+
+    folder = tmp_path / "weights"
+    shutil.copytree(stub_weights_dir, folder)
+    members = [load_weights(folder / f"local_rf{k}.safetensors").model for k in (13, 21)]
+    card = {"members": [{"model": "patchclass_k13"}, {"model": "patchclass_k21"}]}
+    save_weights(ensemble_of(members), card, folder / "local_rf13_rf21.safetensors")
+    monkeypatch.setattr(core.io.weights, "WEIGHTS_DIR", folder)
+    names = cache.local_weight_names()
+    assert "local_rf13_rf21" in names  # offered as a local detector
+    assert teach.receptive_fields(names) == {13: "local_rf13", 21: "local_rf21"}
+    at = _app("pages/teach.py")
+    _assert_clean(at)
+    methods = at.dataframe[0].value["method"].tolist()
+    assert "RailSight local_rf13_rf21 (mean of K_p 13 + 21)" in methods
+    assert "RailSight local_rf21 (K_p = 21)" in methods
+
+
 # ---------------------------------------------------------------------------------------------
 # Evaluate
 

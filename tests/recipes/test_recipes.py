@@ -10,6 +10,7 @@ from core.models import create_model, list_models
 RECIPES = sorted(WEIGHTS_DIR.glob("*.toml"))
 SHIPPED = sorted(WEIGHTS_DIR.glob("*.safetensors"))
 EXPECTED = {"local_rf13", "local_rf21", "local_rf29", "local_rf35", "local_rf51", "railmask"}
+EXPECTED |= {"local_rf21_rf51"}
 EXPECTED |= {
     f"{kind}_{loss}" for kind in ("ae", "patchdiff") for loss in ("mse", "ssim", "gan", "gan_hist")
 }
@@ -23,6 +24,12 @@ def test_the_expected_recipes_exist():
 def test_recipe_parses_strictly_and_names_a_model(path: Path):
     recipe = load_recipe(path)
     assert recipe.recipe.name == path.stem
+    if recipe.recipe.kind == "ensemble":
+        # Members are shipped PatchClass recipes, named by their path from the repository root.
+        members = [load_recipe(member) for member in recipe.ensemble.members]
+        assert all(m.recipe.kind == "patchclass" for m in members)
+        assert all(Path(m).parent == Path("weights_recipes") for m in recipe.ensemble.members)
+        return
     assert recipe.model.name in list_models()
     model = create_model(recipe.model.name, **recipe.model.overrides)
     # Stored bytes: float32 (local nets, < 2 MB) or float16 (auto-encoders, < 8 MB each).
@@ -37,7 +44,8 @@ def test_shipped_weights_have_card_recipe_and_current_config(path: Path):
     recipe_path = path.with_suffix(".toml")
     assert recipe_path.is_file(), f"{path.name} has no recipe"
     assert card["sha256"] == sha256_file(path)
-    assert path.stat().st_size < (8_000_000 if card["model"] == "autoencoder" else 2_000_000)
+    limits = {"autoencoder": 8_000_000, "ensemble": 4_000_000}  # an ensemble: two local nets
+    assert path.stat().st_size < limits.get(card["model"], 2_000_000)
     resolved_now = to_dict(load_recipe(recipe_path, card.get("overrides", [])))
     assert json.loads(json.dumps(resolved_now)) == card["resolved_config"], (
         "the recipe's defaults changed since these weights were trained; retrain or update"
@@ -47,6 +55,20 @@ def test_shipped_weights_have_card_recipe_and_current_config(path: Path):
 def test_everything_shipped_stays_under_40_mb():
     # The budget for the whole shipped set (weights, cards, recipes).
     assert sum(p.stat().st_size for p in WEIGHTS_DIR.iterdir() if p.is_file()) < 40_000_000
+
+
+@pytest.mark.parametrize("name", ["local_rf21_rf51"])
+def test_a_shipped_ensemble_holds_its_members_tensors_unchanged(name: str):
+    import torch
+
+    from core.io.weights import load_weights
+
+    loaded = load_weights(name)
+    assert loaded.card["model"] == "ensemble"
+    for member, entry in zip(loaded.model.members, loaded.card["members"], strict=True):
+        assert sha256_file(entry["weights"]) == entry["sha256"]  # the member as shipped now
+        alone = load_weights(entry["weights"]).model.state_dict()
+        assert all(torch.equal(v, member.state_dict()[k]) for k, v in alone.items())
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)

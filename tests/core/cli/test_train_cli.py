@@ -202,3 +202,30 @@ def test_train_ensemble_refuses_a_member_that_is_not_local(tmp_path, no_generati
     assert main([*args, "--run-dir", str(run_dir)]) != 0
     assert "railmask.toml: a 'railmask' recipe" in capsys.readouterr().err
     assert not run_dir.exists()  # refused before the first member trained
+
+
+def test_train_ensemble_validates_the_pair_on_the_first_members_set(
+    tmp_path, no_generation, monkeypatch
+):
+    seen = {}
+
+    def fake_validate(detector, recipe, run_dir, sink, report_name="val_report.json"):
+        seen.update(model=detector.model.model_name, data=recipe.data, grid=recipe.eval)
+        return {"fishy_val": {"auroc": 0.5}}, {"density_kernel": 7, "threshold": 0.5}
+
+    monkeypatch.setattr("core.train.run.validate_detector", fake_validate)
+    members = [
+        _member_recipe(tmp_path, "m0", "patchclass_k13", [*TINY, "data.val_seed=910000"]),
+        _member_recipe(tmp_path, "m1", "patchclass_k21"),
+    ]
+    recipe = _ensemble_recipe(tmp_path / "both.toml", members)
+    with open(recipe, "a") as fh:
+        fh.write("\n[eval]\nkernels = [7]\nthresholds = [0.5]\n")
+    out = tmp_path / "both.safetensors"
+    args = ["train", str(recipe), "--out", str(out), "--run-dir", str(tmp_path / "run"), "--quiet"]
+    assert main(args) == 0
+    assert seen["model"] == "ensemble" and seen["data"].val_seed == 910000  # the first member's
+    assert (seen["grid"].kernels, seen["grid"].thresholds) == ((7,), (0.5,))  # the ensemble's
+    card = load_weights(out).card
+    assert card["metrics"] == {"fishy_val": {"auroc": 0.5}}
+    assert card["localise"] == {"density_kernel": 7, "threshold": 0.5}
