@@ -470,6 +470,31 @@ def ensemble_recipe(
     }
 
 
+def ensemble_bases(weights: str) -> tuple[str, ...]:
+    """The local weights `adapt` fine-tunes for `weights`: itself, or an ensemble's members.
+
+    An ensemble card (``local_rf21_rf51``, an adapted pair) lists its members' weights files;
+    paths relative to the repository (the shipped pair's) are resolved against it.
+
+    Raises:
+        FileNotFoundError: no such weights, or a member's weights file is gone (named).
+    """
+    from core.io.weights import load_card
+
+    card = load_card(weights)
+    if card.get("model") != "ensemble":
+        return (weights,)
+    repository = Path(__file__).resolve().parents[1]
+    paths = []
+    for member in card.get("members", []):
+        path = Path(member["weights"])
+        path = path if path.is_absolute() else repository / path
+        if not path.is_file():
+            raise FileNotFoundError(f"{weights}: its member {path} is gone; name the bases")
+        paths.append(str(path))
+    return tuple(paths)
+
+
 def base_detector(settings: AdaptSettings):
     """The "before" detector: `settings.base`, or the average of every base when an ensemble."""
     from core.detect.pipeline import LocalDetector

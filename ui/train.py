@@ -96,13 +96,18 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
         "proposer on the held-out frames.",
     )
     ensemble: tuple[str, ...] = ()
-    if base != ENSEMBLE_PARTNER and st.checkbox(
-        f"Also adapt {ENSEMBLE_PARTNER} and average the two maps (about twice the time)",
-        value=False,
-        key=state.TRAIN_ENSEMBLE,
-        help="Two receptive fields err in different places: on the stand-in line the average "
-        "of the adapted local_rf21 and local_rf51 found more obstacles than either alone "
-        "(docs/BENCHMARKS.md). Scoring then costs both networks.",
+    pair = cache.weight_card(base).get("model") == "ensemble"  # adapted member by member already
+    if (
+        base != ENSEMBLE_PARTNER
+        and not pair
+        and st.checkbox(
+            f"Also adapt {ENSEMBLE_PARTNER} and average the two maps (about twice the time)",
+            value=False,
+            key=state.TRAIN_ENSEMBLE,
+            help="Two receptive fields err in different places: on the stand-in line the average "
+            "of the adapted local_rf21 and local_rf51 found more obstacles than either alone "
+            "(docs/BENCHMARKS.md). Scoring then costs both networks.",
+        )
     ):
         ensemble = (ENSEMBLE_PARTNER,)
     if not _NAME.match(name):

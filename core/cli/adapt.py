@@ -49,7 +49,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=[],
         metavar="WEIGHTS",
         help="also adapt these local weights (repeatable) and average their maps with the "
-        "base's, e.g. --ensemble local_rf51 (one training per member)",
+        "base's, e.g. --ensemble local_rf51 (one training per member); an ensemble given as "
+        "--base (local_rf21_rf51) is adapted member by member",
     )
     parser.add_argument("--steps", type=int, default=800, help="fine-tuning steps")
     parser.add_argument("--lr", type=float, default=0.03, help="peak learning rate")
@@ -104,12 +105,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from core.adapt import AdaptSettings, adapt, read_line_frames, table
+    from core.adapt import AdaptSettings, adapt, ensemble_bases, read_line_frames, table
     from core.train.run import ProgressSink
 
+    # An ensemble named as a base (local_rf21_rf51) is adapted member by member.
+    bases = [base for name in (args.base, *args.ensemble) for base in ensemble_bases(name)]
     settings = AdaptSettings(
         out=args.out,
-        base=args.base,
+        base=bases[0],
         holdout=args.holdout,
         steps=args.steps,
         lr=args.lr,
@@ -125,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         work_dir=args.work_dir,
         railmask=args.railmask,
         railmask_steps=args.railmask_steps,
-        ensemble=tuple(args.ensemble),
+        ensemble=tuple(bases[1:]),
     )
     sink = ProgressSink(args.progress, args.quiet)
     frames = read_line_frames(args.frames, args.masks, propose=args.propose, progress=sink)

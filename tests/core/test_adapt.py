@@ -337,3 +337,26 @@ def test_an_ensemble_member_that_is_not_local_is_refused_before_any_pasting(tmp_
         adapt(frames, settings)
     assert not (settings.folder / "line_crops").exists()
     assert not list(out.parent.glob("*.toml"))  # no member recipe written either
+
+
+def test_an_ensemble_named_as_the_base_is_adapted_member_by_member(tmp_path, monkeypatch):
+    from core.__main__ import main
+    from core.adapt import ensemble_bases
+
+    members = ensemble_bases("local_rf21_rf51")
+    assert [Path(m).name for m in members] == ["local_rf21.safetensors", "local_rf51.safetensors"]
+    assert all(Path(m).is_file() for m in members)
+    assert ensemble_bases("local_rf21") == ("local_rf21",)
+    seen = {}
+
+    def fake_adapt(frames, settings, progress=None):
+        seen["settings"] = settings
+        raise RuntimeError("stand-in: stop before training")
+
+    monkeypatch.setattr(adapt_module, "adapt", fake_adapt)
+    frames = line_folder(tmp_path, 6)
+    args = ["adapt", "--frames", str(frames), "--out", str(tmp_path / "x.safetensors")]
+    with pytest.raises(RuntimeError, match="stand-in"):
+        main([*args, "--base", "local_rf21_rf51", "--quiet"])
+    settings = seen["settings"]
+    assert (settings.base, settings.ensemble) == (members[0], members[1:])
