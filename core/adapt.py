@@ -478,6 +478,7 @@ def ensemble_bases(weights: str) -> tuple[str, ...]:
 
     Raises:
         FileNotFoundError: no such weights, or a member's weights file is gone (named).
+        ValueError: an ensemble card that does not list its members' weights.
     """
     from core.io.weights import load_card
 
@@ -485,9 +486,12 @@ def ensemble_bases(weights: str) -> tuple[str, ...]:
     if card.get("model") != "ensemble":
         return (weights,)
     repository = Path(__file__).resolve().parents[1]
+    members = [m.get("weights") for m in card.get("members") or []]
+    if len(members) < 2 or not all(members):
+        raise ValueError(f"{weights}: an ensemble card without its members' weights files")
     paths = []
-    for member in card.get("members", []):
-        path = Path(member["weights"])
+    for member in members:
+        path = Path(member)
         path = path if path.is_absolute() else repository / path
         if not path.is_file():
             raise FileNotFoundError(f"{weights}: its member {path} is gone; name the bases")

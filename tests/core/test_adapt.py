@@ -347,6 +347,13 @@ def test_an_ensemble_named_as_the_base_is_adapted_member_by_member(tmp_path, mon
     assert [Path(m).name for m in members] == ["local_rf21.safetensors", "local_rf51.safetensors"]
     assert all(Path(m).is_file() for m in members)
     assert ensemble_bases("local_rf21") == ("local_rf21",)
+    from core.io.weights import load_weights, save_weights
+    from core.models.ensemble import ensemble_of
+
+    pair = ensemble_of([load_weights(Path(m)).model for m in members])
+    save_weights(pair, {"members": [{"model": "patchclass_k21"}]}, tmp_path / "bad.safetensors")
+    with pytest.raises(ValueError, match="without its members' weights"):
+        ensemble_bases(str(tmp_path / "bad.safetensors"))
     seen = {}
 
     def fake_adapt(frames, settings, progress=None):
