@@ -481,34 +481,39 @@ def ensemble_bases(weights: str) -> tuple[str, ...]:
         ValueError: an ensemble card that does not list its members' weights.
     """
     from core.io.weights import load_card
+    from core.train.run import REPO_ROOT  # card paths are relative to it (`recipe_reference`)
 
     card = load_card(weights)
     if card.get("model") != "ensemble":
         return (weights,)
-    repository = Path(__file__).resolve().parents[1]
     members = [m.get("weights") for m in card.get("members") or []]
     if len(members) < 2 or not all(members):
         raise ValueError(f"{weights}: an ensemble card without its members' weights files")
     paths = []
     for member in members:
         path = Path(member)
-        path = path if path.is_absolute() else repository / path
+        path = path if path.is_absolute() else REPO_ROOT / path
         if not path.is_file():
             raise FileNotFoundError(f"{weights}: its member {path} is gone; name the bases")
         paths.append(str(path))
     return tuple(paths)
 
 
-def base_detector(settings: AdaptSettings):
-    """The "before" detector: `settings.base`, or the average of every base when an ensemble."""
+def base_detector(settings: AdaptSettings, base_card: dict[str, Any]):
+    """The "before" detector: `settings.base`, or the average of every base when an ensemble.
+
+    Args:
+        settings: the adaptation's settings.
+        base_card: the card of `settings.base`, already read (its ``localise`` for the average).
+    """
     from core.detect.pipeline import LocalDetector
-    from core.io.weights import load_card, load_weights
+    from core.io.weights import load_weights
     from core.models.ensemble import ensemble_of
 
     if not settings.ensemble:
         return LocalDetector.from_weights(settings.base)
     model = ensemble_of([load_weights(base).model for base in settings.bases]).eval()
-    card = {"model": "ensemble", "localise": load_card(settings.base).get("localise") or {}}
+    card = {"model": "ensemble", "localise": base_card.get("localise") or {}}
     return LocalDetector(model, card, name=" + ".join(settings.bases))
 
 
@@ -738,7 +743,7 @@ def adapt(
     )
     localise = base_card.get("localise") or {}
     default = (int(localise.get("density_kernel", 11)), float(localise.get("threshold", 0.9)))
-    before_detector = base_detector(settings)
+    before_detector = base_detector(settings, base_card)
     say({"phase": "eval", "message": f"scoring {before_detector.name} on the held-out frames"})
     before = holdout_metrics(before_detector, holdout_dir, recipe.eval, default)
     names = [card.get("name", base) for card, base in zip(base_cards, settings.bases, strict=True)]
