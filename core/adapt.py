@@ -456,8 +456,7 @@ def ensemble_recipe(
         write_text(path, to_toml(config, header))
         members.append(str(path.resolve()))
     first = base_cards[0]["resolved_config"]
-    pairs = zip(base_cards, settings.bases, strict=True)
-    names = " + ".join(card.get("name", base) for card, base in pairs)
+    names = bases_name(base_cards, settings.bases)
     return {
         "recipe": {
             "name": out.stem,
@@ -499,12 +498,34 @@ def ensemble_bases(weights: str) -> tuple[str, ...]:
     return tuple(paths)
 
 
-def base_detector(settings: AdaptSettings, base_card: dict[str, Any]):
+def bases_name(base_cards: list[dict[str, Any]], bases: tuple[str, ...]) -> str:
+    """The bases by their cards' names, "local_rf21 + local_rf51" (as given without a name)."""
+    return " + ".join(card.get("name", base) for card, base in zip(base_cards, bases, strict=True))
+
+
+def check_distinct_bases(bases: tuple[str, ...]) -> None:
+    """Refuse the same weights named twice, also once by name and once by path.
+
+    Raises:
+        ValueError: two bases that resolve to one weights file (both named).
+    """
+    seen: dict[Path, str] = {}
+    for base in bases:
+        path = _base_path(base)
+        if path in seen:
+            raise ValueError(
+                f"{seen[path]} and {base} are the same weights ({path}); name each once"
+            )
+        seen[path] = base
+
+
+def base_detector(settings: AdaptSettings, base_cards: list[dict[str, Any]]):
     """The "before" detector: `settings.base`, or the average of every base when an ensemble.
 
     Args:
         settings: the adaptation's settings.
-        base_card: the card of `settings.base`, already read (its ``localise`` for the average).
+        base_cards: the cards of `settings.bases`, already read (the first one's ``localise``
+            for the average; their names for its name).
     """
     from core.detect.pipeline import LocalDetector
     from core.io.weights import load_weights
@@ -513,8 +534,8 @@ def base_detector(settings: AdaptSettings, base_card: dict[str, Any]):
     if not settings.ensemble:
         return LocalDetector.from_weights(settings.base)
     model = ensemble_of([load_weights(base).model for base in settings.bases]).eval()
-    card = {"model": "ensemble", "localise": base_card.get("localise") or {}}
-    return LocalDetector(model, card, name=" + ".join(settings.bases))
+    card = {"model": "ensemble", "localise": base_cards[0].get("localise") or {}}
+    return LocalDetector(model, card, name=bases_name(base_cards, settings.bases))
 
 
 def _base_path(base: str) -> Path:
@@ -710,6 +731,7 @@ def adapt(
     adapt_frames, holdout_frames = split_frames(
         frames, settings.holdout, settings.min_holdout, settings.seed
     )
+    check_distinct_bases(settings.bases)
     base_cards = [load_card(base) for base in settings.bases]
     base_card = base_cards[0]
     line_dir, holdout_dir = work / "line_crops", work / "holdout_crops"
@@ -743,12 +765,11 @@ def adapt(
     )
     localise = base_card.get("localise") or {}
     default = (int(localise.get("density_kernel", 11)), float(localise.get("threshold", 0.9)))
-    before_detector = base_detector(settings, base_card)
+    before_detector = base_detector(settings, base_cards)
     say({"phase": "eval", "message": f"scoring {before_detector.name} on the held-out frames"})
     before = holdout_metrics(before_detector, holdout_dir, recipe.eval, default)
-    names = [card.get("name", base) for card, base in zip(base_cards, settings.bases, strict=True)]
     summary: dict[str, Any] = {
-        "base": " + ".join(names),
+        "base": bases_name(base_cards, settings.bases),
         "frames": {
             "adapt": [f.name for f in adapt_frames],
             "holdout": [f.name for f in holdout_frames],

@@ -151,7 +151,7 @@ higher AUROC).
 def _field_label(card: dict) -> str:
     """"K_p = 21", or "mean of K_p 21 + 51" for an ensemble card."""
     if card.get("model") == "ensemble":
-        fields = [m.get("model", "").rsplit("_k", 1)[-1] for m in card.get("members", [])]
+        fields = [str(m.get("receptive_field") or "?") for m in card.get("members", [])]
         return f"mean of K_p {' + '.join(fields)}"
     return f"K_p = {common._receptive_field(card)}"
 

@@ -331,6 +331,25 @@ def _throughput(result, batch_size: int, side: int, precision: str) -> dict[str,
     }
 
 
+def member_recipe_path(member: str) -> Path:
+    """An ensemble member's recipe path, found from any working directory.
+
+    Absolute, or relative to the working directory, or else to the repository (how the shipped
+    ``local_rf21_rf51`` names its members, so the shipped recipe reruns from any folder).
+
+    Raises:
+        FileNotFoundError: the recipe is in neither place (both named).
+    """
+    path = Path(member)
+    if path.is_absolute() or path.is_file():
+        return path
+    if (REPO_ROOT / path).is_file():
+        return REPO_ROOT / path
+    raise FileNotFoundError(
+        f"ensemble member {member}: no such recipe in {Path.cwd()} or in {REPO_ROOT}"
+    )
+
+
 def train_ensemble(
     recipe, run_dir: Path, sink, options: TrainOptions, validation: Validation | None = None
 ) -> tuple[Any, dict[str, Any]]:
@@ -349,7 +368,7 @@ def train_ensemble(
     from core.io.weights import load_weights
     from core.models.ensemble import ensemble_of
 
-    paths = recipe.ensemble.members
+    paths = [member_recipe_path(path) for path in recipe.ensemble.members]
     recipes = [load_recipe(path) for path in paths]  # every member checked before any trains
     for path, member in zip(paths, recipes, strict=True):
         if member.recipe.kind != "patchclass":
@@ -367,15 +386,16 @@ def train_ensemble(
             run_dir=run_dir / f"member{i}",
             sink=sink,
             options=dataclasses.replace(options, evaluate=False),
-            recipe_reference=str(path),
+            recipe_reference=recipe_reference(path),
         )
         loaded = load_weights(out)  # the card as written (model, sha256) and the tensors as stored
         members.append(loaded.model)
         cards.append(
             {
-                "recipe": str(path),
+                "recipe": recipe_reference(path),
                 "weights": str(out.resolve()),
                 "model": loaded.card["model"],
+                "receptive_field": loaded.card.get("receptive_field"),
                 "init_weights": member.train.init_weights,
                 "train_time_s": loaded.card["train_time_s"],
                 "sha256": loaded.card["sha256"],

@@ -247,7 +247,7 @@ def test_teach_page_keeps_ensembles_out_of_its_receptive_fields(
     folder = tmp_path / "weights"
     shutil.copytree(stub_weights_dir, folder)
     members = [load_weights(folder / f"local_rf{k}.safetensors").model for k in (13, 21)]
-    card = {"members": [{"model": "patchclass_k13"}, {"model": "patchclass_k21"}]}
+    card = {"members": [{"receptive_field": 13}, {"receptive_field": 21}]}  # as train_ensemble
     save_weights(ensemble_of(members), card, folder / "local_rf13_rf21.safetensors")
     monkeypatch.setattr(core.io.weights, "WEIGHTS_DIR", folder)
     names = cache.local_weight_names()

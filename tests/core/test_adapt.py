@@ -19,7 +19,7 @@ from core.adapt import (
 from core.config import parse_recipe
 from core.data.folder import FolderDataset
 from core.io.images import write_png
-from core.io.weights import load_card, load_weights
+from core.io.weights import WEIGHTS_DIR, load_card, load_weights
 from core.train.data import PatchPools, with_folder_objects
 
 torch.set_num_threads(1)
@@ -322,11 +322,60 @@ def test_adapt_with_an_ensemble_trains_each_member_and_averages_them(tmp_path, m
     assert result.before["n"] == result.after["n"] > 0
 
 
+def test_adapt_with_an_ensemble_and_the_proposer_together(tmp_path, monkeypatch):
+    from core.adapt import MIN_RAILMASK_FRAMES
+
+    monkeypatch.setattr("core.train.data.prepare_patch_pools", fake_world)
+    monkeypatch.setattr("core.train.data.prepare_frame_pool", fake_frame_pool)
+    frames = read_line_frames(line_folder(tmp_path, MIN_RAILMASK_FRAMES + 8))
+    out = tmp_path / "weights" / "my_line.safetensors"
+    settings = AdaptSettings(
+        out=out,
+        steps=1,
+        variants=1,
+        holdout_variants=1,
+        bank_size=12,
+        threads=1,
+        ensemble=("local_rf13",),
+        railmask=True,
+        railmask_steps=1,
+    )
+    result = adapt(frames, settings)
+
+    card = load_weights(out).card
+    assert card["model"] == "ensemble" and len(card["members"]) == 2
+    proposer = card["adapt"]["railmask"]
+    assert proposer["frames"] == len(result.frames["adapt"]) >= MIN_RAILMASK_FRAMES
+    assert Path(proposer["weights"]).is_file()
+    # The ensemble's card names the adapted proposer exactly when it beat the shipped one.
+    beat = proposer["after"]["iou"] > proposer["before"]["iou"]
+    assert card.get("proposer") == (proposer["weights"] if beat else None)
+
+
 def test_settings_refuse_an_ensemble_member_named_twice(tmp_path):
     with pytest.raises(ValueError, match="named once"):
         AdaptSettings(out=tmp_path / "x.safetensors", ensemble=("local_rf21",))
     with pytest.raises(ValueError, match="named once"):
         AdaptSettings(out=tmp_path / "x.safetensors", ensemble=("local_rf51", "local_rf51"))
+
+
+def test_adapt_refuses_the_same_weights_by_name_and_by_path(tmp_path):
+    frames = read_line_frames(line_folder(tmp_path, 6))
+    out = tmp_path / "weights" / "x.safetensors"
+    by_path = str(WEIGHTS_DIR / "local_rf21.safetensors")
+    settings = AdaptSettings(out=out, ensemble=(by_path,), threads=1)
+    with pytest.raises(ValueError, match="same weights"):
+        adapt(frames, settings)
+    assert not (settings.folder / "line_crops").exists()
+
+
+def test_the_before_row_of_an_ensemble_is_named_by_its_cards(tmp_path):
+    from core.adapt import base_detector
+
+    by_path = str(WEIGHTS_DIR / "local_rf13.safetensors")
+    settings = AdaptSettings(out=tmp_path / "x.safetensors", ensemble=(by_path,))
+    cards = [load_card(base) for base in settings.bases]
+    assert base_detector(settings, cards).name == "local_rf21 + local_rf13"
 
 
 def test_an_ensemble_member_that_is_not_local_is_refused_before_any_pasting(tmp_path):

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -186,6 +187,7 @@ def test_train_ensemble_trains_each_member_then_averages(tmp_path, no_generation
     assert card["model"] == "ensemble" and card["receptive_field"] == 21
     assert [m["recipe"] for m in card["members"]] == members
     assert [m["model"] for m in card["members"]] == ["patchclass_k13", "patchclass_k21"]
+    assert [m["receptive_field"] for m in card["members"]] == [13, 21]  # the Teach page's label
     assert card["train_time_s"] == round(sum(m["train_time_s"] for m in card["members"]), 1)
     for i, member in enumerate(card["members"]):  # each member as trained alone, tensor for tensor
         alone = load_weights(run_dir / f"member{i}.safetensors")
@@ -229,3 +231,15 @@ def test_train_ensemble_validates_the_pair_on_the_first_members_set(
     card = load_weights(out).card
     assert card["metrics"] == {"fishy_val": {"auroc": 0.5}}
     assert card["localise"] == {"density_kernel": 7, "threshold": 0.5}
+
+
+def test_ensemble_member_paths_resolve_from_any_folder(tmp_path, monkeypatch):
+    from core.train.run import REPO_ROOT, member_recipe_path
+
+    monkeypatch.chdir(tmp_path)  # the shipped pair names its members from the repository root
+    found = member_recipe_path("weights_recipes/local_rf21.toml")
+    assert found == REPO_ROOT / "weights_recipes" / "local_rf21.toml"
+    (tmp_path / "mine.toml").write_text("")  # a user's own member, relative to where they are
+    assert member_recipe_path("mine.toml") == Path("mine.toml")
+    with pytest.raises(FileNotFoundError, match="no such recipe"):
+        member_recipe_path("weights_recipes/nowhere.toml")
