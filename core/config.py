@@ -329,6 +329,11 @@ class AugmentConfig:
             wires, bridges; `core.train.data.random_shadow_bands`): the track in shade is
             still track. Applied first, as the scene's light, before the camera's jitter.
         shadow_depth: darkest shadow gain is ``1 - shadow_depth``.
+        random_conv: probability of a random-convolution jitter (RandConv, Xu et al. 2021;
+            `core.train.data.random_convolution`): a random 3 -> 3 channel k x k filter mixed
+            with the sample by a random weight, so neither the world's palette nor its exact
+            textures tell railway from the rest. Applied after the colour-constancy casts.
+        random_conv_kernels: the kernel sides k to draw from (odd, 1-9 px; 1 is a colour mixing).
 
     The options after ``jpeg`` draw nothing from the random stream while they are 0, so recipes
     that leave them out keep their samples byte for byte.
@@ -351,10 +356,12 @@ class AugmentConfig:
     resample: float = 0.0
     shadow: float = 0.0
     shadow_depth: float = 0.6
+    random_conv: float = 0.0
+    random_conv_kernels: tuple[int, ...] = (1, 3, 5)
 
     def __post_init__(self) -> None:
         probabilities = ("flip", "blur", "noise", "jpeg", "white_balance", "hue", "greyscale")
-        for name in (*probabilities, "motion_blur", "resample", "shadow"):
+        for name in (*probabilities, "motion_blur", "resample", "shadow", "random_conv"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"augment.{name} is a probability in [0, 1]")
         if self.blur_max < 0.3:
@@ -367,6 +374,9 @@ class AugmentConfig:
             raise ValueError(f"augment.motion_max must be >= 3 px, got {self.motion_max}")
         if not 0.15 < self.shadow_depth < 1.0:
             raise ValueError(f"augment.shadow_depth must be in (0.15, 1), got {self.shadow_depth}")
+        kernels = self.random_conv_kernels
+        if not kernels or any(k % 2 == 0 or not 1 <= k <= 9 for k in kernels):
+            raise ValueError(f"augment.random_conv_kernels must be odd sides in 1-9, got {kernels}")
 
 
 @dataclass(frozen=True, slots=True)

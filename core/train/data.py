@@ -407,8 +407,8 @@ def photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConf
     """Colour, gamma, blur, noise and JPEG jitter of one (H, W, 3) uint8 image; returns a copy.
 
     Order: cast shadows (the scene's light), white balance, hue, greyscale (colour constancy),
-    brightness / contrast / saturation, gamma, Gaussian blur, motion blur, down-up resampling,
-    noise, JPEG.
+    random convolution (texture and colour), brightness / contrast / saturation, gamma, Gaussian
+    blur, motion blur, down-up resampling, noise, JPEG.
     """
     import cv2
 
@@ -424,6 +424,8 @@ def photometric(image: np.ndarray, rng: np.random.Generator, config: AugmentConf
         x = hue_rotate(x, rng.uniform(-config.hue_deg, config.hue_deg))
     if config.greyscale > 0 and rng.random() < config.greyscale:
         x = greyscale(x)
+    if config.random_conv > 0 and rng.random() < config.random_conv:
+        x = random_convolution(x, rng, config.random_conv_kernels)
     c = config.colour
     if c > 0:
         brightness = rng.uniform(1 - c, 1 + c)
@@ -554,6 +556,47 @@ def random_shadow_bands(
             )
         )
     return bands
+
+
+def random_convolution(
+    image: np.ndarray, rng: np.random.Generator, kernel_sizes: tuple[int, ...]
+) -> np.ndarray:
+    """Random-convolution texture and colour jitter (RandConv, Xu et al. ICLR 2021) of one sample.
+
+    A 3 -> 3 channel convolution with a random k x k kernel (k drawn from ``kernel_sizes``,
+    weights N(0, 1 / (3 k²)), Kaiming's fan-in scale) filters the image; the result is
+    re-standardised to the input's mean and standard deviation over all pixels and channels
+    (brightness and contrast kept, the balance between channels not), then mixed with the input
+    by a random weight α ~ U(0, 1): ``α · x + (1 - α) · conv(x)``. k = 1 is a random colour
+    mixing, k ≥ 3 also redraws local texture (edges sharpened, smoothed or embossed) while the
+    layout (where rails, sleepers and the obstacle are) stays put, so labels keep their meaning.
+    The point: the network must not lean on the exact textures and palette of the world.
+
+    Args:
+        image: (H, W, 3) float32, any scale (0..255 in `photometric`).
+        rng: the draws (kernel size, weights, α).
+        kernel_sizes: odd kernel sides to draw from, px.
+
+    Returns:
+        (H, W, 3) float32, same scale (not clipped).
+    """
+    import cv2
+
+    k = int(rng.choice(np.asarray(kernel_sizes)))
+    weights = rng.normal(0.0, 1.0 / math.sqrt(3 * k * k), size=(3, 3, k, k)).astype(np.float32)
+    filtered = np.zeros_like(image, dtype=np.float32)
+    for out_channel in range(3):
+        for in_channel in range(3):
+            filtered[..., out_channel] += cv2.filter2D(
+                np.ascontiguousarray(image[..., in_channel], dtype=np.float32),
+                -1,
+                weights[out_channel, in_channel],
+                borderType=cv2.BORDER_REFLECT_101,
+            )
+    mean, spread = float(image.mean()), float(image.std())
+    filtered = (filtered - filtered.mean()) / (float(filtered.std()) + 1e-6) * spread + mean
+    alpha = float(rng.uniform(0.0, 1.0))
+    return alpha * image.astype(np.float32) + (1.0 - alpha) * filtered
 
 
 def random_blob(rng: np.random.Generator, height: int, width: int) -> np.ndarray:

@@ -504,3 +504,58 @@ def test_shadow_augmentation_only_darkens_and_draws_nothing_when_off():
     assert rng.random() == reference.random()  # shadow 0 draws nothing
     with pytest.raises(ValueError, match="shadow_depth"):
         AugmentConfig(shadow_depth=1.0)
+
+
+def test_random_convolution_is_seeded_and_keeps_the_mean_and_range():
+    from core.train.data import random_convolution
+
+    image = np.random.default_rng(6).integers(0, 256, (32, 32, 3)).astype(np.float32)
+    out = random_convolution(image, np.random.default_rng(1), (1, 3, 5))
+    assert out.shape == image.shape and out.dtype == np.float32
+    assert np.array_equal(out, random_convolution(image, np.random.default_rng(1), (1, 3, 5)))
+    # Re-standardised to the input's statistics, then mixed with it: the mean is kept and the
+    # spread cannot grow (std of a convex mix <= the mix of the stds, which are equal).
+    assert np.isclose(out.mean(), image.mean(), atol=1e-2)
+    assert out.std() <= image.std() * (1 + 1e-4)
+    outs = [random_convolution(image, np.random.default_rng(i), (3,)) for i in range(8)]
+    assert min(np.abs(o - image).mean() for o in outs) > 1.0  # it changes the image
+
+
+def test_random_convolution_with_k_1_mixes_colours_pixel_by_pixel():
+    from core.train.data import random_convolution
+
+    image = np.zeros((12, 12, 3), np.float32)
+    image[:, :6] = (200.0, 120.0, 40.0)  # an orange half and a blue half
+    image[:, 6:] = (30.0, 90.0, 210.0)
+    outs = [random_convolution(image, np.random.default_rng(i), (1,)) for i in range(10)]
+    for out in outs:  # a point-wise colour map: each half stays one colour, the edge stays put
+        assert np.allclose(out[:, :6], out[0, 0], atol=1e-3)
+        assert np.allclose(out[:, 6:], out[0, 11], atol=1e-3)
+    left = np.stack([o[0, 0] for o in outs])
+    assert (left.std(axis=0) > 5).all()  # and the colour itself is redrawn
+
+
+def test_random_convolution_redraws_texture_only_within_its_kernel():
+    from core.train.data import random_convolution
+
+    image = np.full((21, 21, 3), 100.0, np.float32)
+    image[10, 10] = 250.0  # one bright dot on flat grey
+    out = random_convolution(image, np.random.default_rng(3), (5,))
+    far = np.ones((21, 21), bool)
+    far[8:13, 8:13] = False  # a 5 x 5 kernel reaches 2 px from the dot
+    assert np.allclose(out[far], out[0, 0], atol=1e-3)  # flat ground stays flat
+    assert np.abs(out[8:13, 8:13] - out[0, 0]).max() > 1.0
+
+
+def test_random_conv_augmentation_draws_nothing_when_off_and_checks_its_kernels():
+    image = np.random.default_rng(7).integers(0, 256, (24, 24, 3), dtype=np.uint8)
+    on = replace(NO_AUGMENT, random_conv=1.0)
+    assert not np.array_equal(photometric(image, np.random.default_rng(0), on), image)
+    a = photometric(image, np.random.default_rng(9), AugmentConfig())
+    b = photometric(image, np.random.default_rng(9), AugmentConfig(random_conv=0.0))
+    assert np.array_equal(a, b)
+    for kernels in ((), (2,), (11,)):
+        with pytest.raises(ValueError, match="random_conv_kernels"):
+            AugmentConfig(random_conv_kernels=kernels)
+    with pytest.raises(ValueError, match="augment.random_conv"):
+        AugmentConfig(random_conv=1.5)
