@@ -551,9 +551,10 @@ def test_random_conv_augmentation_draws_nothing_when_off_and_checks_its_kernels(
     image = np.random.default_rng(7).integers(0, 256, (24, 24, 3), dtype=np.uint8)
     on = replace(NO_AUGMENT, random_conv=1.0)
     assert not np.array_equal(photometric(image, np.random.default_rng(0), on), image)
-    a = photometric(image, np.random.default_rng(9), AugmentConfig())
-    b = photometric(image, np.random.default_rng(9), AugmentConfig(random_conv=0.0))
-    assert np.array_equal(a, b)
+    rng, reference = np.random.default_rng(9), np.random.default_rng(9)
+    assert np.array_equal(photometric(image, rng, NO_AUGMENT), image)
+    reference.random(3)  # the blur, noise and JPEG coins, drawn whatever their probability
+    assert rng.random() == reference.random()  # random_conv 0 draws nothing: old streams kept
     for kernels in ((), (2,), (11,)):
         with pytest.raises(ValueError, match="random_conv_kernels"):
             AugmentConfig(random_conv_kernels=kernels)
