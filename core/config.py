@@ -741,8 +741,9 @@ class EnsembleMembers:
     """``[ensemble]``: the PatchClass recipes whose trained networks are averaged.
 
     Attributes:
-        members: paths of the member recipes (``.toml``, each ``kind = "patchclass"``), absolute
-            or relative to the working directory; at least two. Each is trained in turn by the
+        members: paths of the member recipes (``.toml``, each ``kind = "patchclass"``), absolute,
+            or relative to the working directory or else to the repository
+            (`core.train.run.member_recipe_path`); at least two. Each is trained in turn by the
             one training loop, then their class probabilities are averaged
             (`core.models.ensemble.MeanEnsemble`).
         threads: torch intra-op threads for the ensemble's own validation (each member trains

@@ -163,14 +163,19 @@ def fake_world(config, **kwargs):
     return with_folder_objects(pools, Path(config.objects_folder), size)
 
 
+def tiny_settings(out: Path, **overrides) -> AdaptSettings:
+    """Settings for an end-to-end run in seconds: one pasting variant, a small bank, one thread."""
+    return AdaptSettings(
+        out=out, variants=1, holdout_variants=1, bank_size=12, threads=1, **overrides
+    )
+
+
 def test_adapt_end_to_end_writes_weights_card_recipe_and_table(tmp_path, monkeypatch):
     monkeypatch.setattr("core.train.data.prepare_patch_pools", fake_world)
     frames = read_line_frames(line_folder(tmp_path, 6))
     out = tmp_path / "weights" / "my_line.safetensors"
     events = []
-    settings = AdaptSettings(
-        out=out, steps=3, variants=1, holdout_variants=1, bank_size=12, threads=1
-    )
+    settings = tiny_settings(out, steps=3)
     result = adapt(frames, settings, progress=events.append)
 
     loaded = load_weights(out)  # sha256 checked against the card
@@ -283,15 +288,7 @@ def test_adapt_with_an_ensemble_trains_each_member_and_averages_them(tmp_path, m
     monkeypatch.setattr("core.train.data.prepare_patch_pools", fake_world)
     frames = read_line_frames(line_folder(tmp_path, 6))
     out = tmp_path / "weights" / "my_line.safetensors"
-    settings = AdaptSettings(
-        out=out,
-        steps=2,
-        variants=1,
-        holdout_variants=1,
-        bank_size=12,
-        threads=1,
-        ensemble=("local_rf13",),
-    )
+    settings = tiny_settings(out, steps=2, ensemble=("local_rf13",))
     result = adapt(frames, settings)
 
     card = load_weights(out).card
@@ -329,16 +326,8 @@ def test_adapt_with_an_ensemble_and_the_proposer_together(tmp_path, monkeypatch)
     monkeypatch.setattr("core.train.data.prepare_frame_pool", fake_frame_pool)
     frames = read_line_frames(line_folder(tmp_path, MIN_RAILMASK_FRAMES + 8))
     out = tmp_path / "weights" / "my_line.safetensors"
-    settings = AdaptSettings(
-        out=out,
-        steps=1,
-        variants=1,
-        holdout_variants=1,
-        bank_size=12,
-        threads=1,
-        ensemble=("local_rf13",),
-        railmask=True,
-        railmask_steps=1,
+    settings = tiny_settings(
+        out, steps=1, ensemble=("local_rf13",), railmask=True, railmask_steps=1
     )
     result = adapt(frames, settings)
 
