@@ -57,6 +57,9 @@ ANCHOR = 0.01
 ENSEMBLE_PARTNER = "local_rf51"
 # A held-out set of a few dozen crops cannot rank (K, θ) settings closer than this in F1.
 SETTING_TOLERANCE = 0.02
+# The shipped (K, θ) must be shown (95 % confidence) to flag at most this share of obstacle-free
+# crops (`pick_setting`): issue #13's limit under the battery (<= 15 % on real frames).
+CLEAN_FLAG_TARGET = 0.12
 
 
 @dataclass(frozen=True, slots=True)
@@ -641,9 +644,10 @@ def holdout_metrics(
             rows, so before and after are compared at one setting).
 
     Returns:
-        `core.evaluate.CARD_METRIC_KEYS` plus ``k_pick``, ``theta_pick``, ``f1_pick``
-        (`pick_setting`), ``f1_default``, ``clean_flagged`` (fraction of clean crops with a
-        detection at `default`) and ``default``.
+        `core.evaluate.CARD_METRIC_KEYS` plus ``k_pick``, ``theta_pick``, ``f1_pick`` and
+        ``clean_flagged_pick`` (`pick_setting`; the last None without clean crops),
+        ``f1_default``, ``clean_flagged`` (fraction of clean crops with a detection at
+        `default`) and ``default``.
     """
     from core.evaluate import CARD_METRIC_KEYS, clean_flagged, evaluate_folder
 
@@ -656,39 +660,63 @@ def holdout_metrics(
     )
     kernel, theta = pick_setting(report)
     grid = report["f1_grid"]
-    f1_pick = grid["f1"][grid["kernels"].index(kernel)][grid["thresholds"].index(theta)]
+    at = (grid["kernels"].index(kernel), grid["thresholds"].index(theta))
     return {
         **{k: report.get(k) for k in CARD_METRIC_KEYS},
         "k_pick": kernel,
         "theta_pick": theta,
-        "f1_pick": f1_pick,
+        "f1_pick": grid["f1"][at[0]][at[1]],
+        "clean_flagged_pick": grid["clean_flagged"][at[0]][at[1]],
         "f1_default": report["f1_default"],
         "clean_flagged": clean_flagged(report),
         "default": [int(default[0]), float(default[1])],
     }
 
 
-def pick_setting(report: dict[str, Any], tolerance: float = SETTING_TOLERANCE) -> tuple[int, float]:
-    """The most conservative (K, θ) whose F1 is within `tolerance` of the best on `report`.
+def pick_setting(
+    report: dict[str, Any],
+    tolerance: float = SETTING_TOLERANCE,
+    flag_target: float | None = CLEAN_FLAG_TARGET,
+) -> tuple[int, float]:
+    """The (K, θ) to ship: the best F1 whose false alarms are shown to stay in bound, cautiously.
 
-    Among the settings of the report's F1 grid scoring at least F1_best - tolerance, the highest
-    threshold θ, then the largest kernel K: a small held-out set cannot tell those settings
-    apart, and of equals the one raising fewer alarms is the one to ship (on the held-out style
-    set the plain arg-max picked (7, 0.85) and flagged 26 % of clean crops; this rule picked
-    (11, 0.9), docs/BENCHMARKS.md).
+    1. Candidates: the settings of the report's F1 grid at which the share of obstacle-free
+       crops flagged is, with 95 % confidence, at most `flag_target` (one-sided Clopper-Pearson
+       bound on the count, `core.metrics.localisation.rate_upper_bound`). When no setting shows
+       that (too few clean crops: 0 of 20 flagged still bounds at 14 %), the settings flagging
+       the fewest. Every setting when `flag_target` is None or the report has no clean crop.
+    2. Of the candidates scoring at least their best F1 - `tolerance`: the highest threshold θ,
+       then the largest kernel K. A small held-out set cannot tell those settings apart, and of
+       equals the one raising fewer alarms is the one to ship.
+
+    Why a bound and not the rate seen: the held-out frames are few and from the adaptation's own
+    line. For the ensemble adapted on the stand-in line, the setting with the best held-out F1
+    flagged 7 % of those frames' clean crops and 23 % of the test frames' (docs/BENCHMARKS.md,
+    nineteenth session).
 
     Args:
-        report: an `core.evaluate` report (its ``f1_grid``).
+        report: a `core.evaluate` report (``f1_grid`` with ``clean_flagged``, ``n``, ``n_pos``).
         tolerance: F1 below the best still counted as equal.
+        flag_target: largest share of clean crops a shipped setting may flag.
     """
+    from core.metrics.localisation import rate_upper_bound
+
     grid = report["f1_grid"]
     f1 = np.asarray(grid["f1"], dtype=np.float64)
-    best = float(f1.max())
+    allowed = np.ones_like(f1, dtype=bool)
+    rates = grid.get("clean_flagged")
+    n_clean = int(report.get("n", 0)) - int(report.get("n_pos", 0))
+    if flag_target is not None and rates is not None and n_clean > 0:
+        flagged = np.rint(np.asarray(rates, dtype=np.float64) * n_clean)
+        allowed = rate_upper_bound(flagged, n_clean) <= flag_target
+        if not allowed.any():
+            allowed = flagged == flagged.min()
+    best = float(f1[allowed].max())
     near = [
         (float(theta), int(kernel))
         for i, kernel in enumerate(grid["kernels"])
         for j, theta in enumerate(grid["thresholds"])
-        if f1[i, j] >= best - tolerance
+        if allowed[i, j] and f1[i, j] >= best - tolerance
     ]
     theta, kernel = max(near)
     return kernel, theta
@@ -856,6 +884,7 @@ def table(before: dict[str, Any], after: dict[str, Any]) -> list[dict[str, Any]]
                 "k_theta": f"({metrics.get('k_best')}, {metrics.get('theta_best')})",
                 "picked": f"({metrics.get('k_pick')}, {metrics.get('theta_pick')})",
                 "f1_picked": metrics.get("f1_pick"),
+                "flagged_picked": metrics.get("clean_flagged_pick"),
                 "f1_default": metrics.get("f1_default"),
                 "clean_flagged": metrics.get("clean_flagged"),
                 "default": metrics.get("default"),

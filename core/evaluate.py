@@ -243,6 +243,7 @@ def evaluate_samples(
     rows = [counter.kernels.index(k) for k in requested_k]
     cols = [counter.thresholds.index(t) for t in requested_t]
     sub = grid[np.ix_(rows, cols)]
+    flagged = counter.clean_flagged_grid()[np.ix_(rows, cols)]
     bi, bj = np.unravel_index(int(np.argmax(sub)), sub.shape)  # first max: smallest K_d, then θ
     counts_default: Counts = counter.counts(k_default, theta_default)
 
@@ -269,6 +270,10 @@ def evaluate_samples(
             "kernels": list(requested_k),
             "thresholds": list(requested_t),
             "f1": [[round(float(v), 6) for v in row] for row in sub],
+            # Fraction of obstacle-free images with a detection (None: no such image).
+            "clean_flagged": [
+                [None if np.isnan(v) else round(float(v), 6) for v in row] for row in flagged
+            ],
         },
         "counts_default": counts_default.to_json(),
         "precision_default": precision_of(counts_default),

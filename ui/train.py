@@ -14,7 +14,7 @@ from pathlib import Path
 
 import streamlit as st
 
-from core.adapt import ENSEMBLE_PARTNER
+from core.adapt import CLEAN_FLAG_TARGET, ENSEMBLE_PARTNER, SETTING_TOLERANCE
 from ui import cache, common, state
 
 # A weights name becomes a file name and a URL value: keep it plain.
@@ -213,8 +213,11 @@ def adapt_results() -> None:
         )
         st.caption(
             "On the held-out frames of your line (obstacles pasted the FishyRails way): F1_best "
-            "over the (K, θ) grid; 'picked' is the setting the new card uses (the most cautious "
-            "within 0.02 of the best); F1 and clean crops flagged at the base card's default."
+            "over the (K, θ) grid; 'picked' is the setting the new card uses (the best F1 among "
+            f"the settings shown, with 95 % confidence, to flag at most {CLEAN_FLAG_TARGET:.0%} "
+            f"of the clean crops, then the most cautious within {SETTING_TOLERANCE} of it), with "
+            "its F1 and clean crops flagged; then F1 and clean crops flagged at the base card's "
+            "default."
         )
         st.dataframe(table(summary["before"], summary["after"]), hide_index=True)
         proposer = summary.get("railmask") or {}

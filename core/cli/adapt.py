@@ -135,12 +135,13 @@ def run(args: argparse.Namespace) -> int:
     result = adapt(frames, settings, progress=sink)
     rows = table(result.before, result.after)
     header = f"{'held-out frames':<16} {'AUROC':>6} {'F1_best':>8} {'(K, θ)':>12}"
-    print(f"{header} {'picked':>12} {'F1':>6} {'F1_def':>7} {'flagged':>8}")
+    print(f"{header} {'picked':>12} {'F1':>6} {'flagged':>8} {'F1_def':>7} {'flagged':>8}")
     for row in rows:
         print(
             f"{row['weights']:<16} {_fmt(row['auroc'])} {_fmt(row['f1_best'], 8)} "
             f"{row['k_theta']:>12} {row['picked']:>12} {_fmt(row['f1_picked'])} "
-            f"{_fmt(row['f1_default'], 7)} {_fmt(row['clean_flagged'], 8)}"
+            f"{_fmt(row['flagged_picked'], 8)} {_fmt(row['f1_default'], 7)} "
+            f"{_fmt(row['clean_flagged'], 8)}"
         )
     proposer = result.card["adapt"].get("railmask") or {}
     if "after" in proposer:

@@ -138,6 +138,32 @@ class ImageDecision:
     correct: np.ndarray
 
 
+def rate_upper_bound(hits, n: int, confidence: float = 0.95) -> np.ndarray:
+    """One-sided Clopper-Pearson upper confidence bound of a rate seen as `hits` of `n`.
+
+    The rate's true value lies below the bound with probability at least `confidence`: with 0
+    alarms on 84 clean crops it is 3.5 %, with 6 of 84 it is 13.6 %.
+
+    Args:
+        hits: counts in [0, n] (scalar or array; NaN passes through).
+        n: trials (> 0).
+        confidence: in (0, 1).
+
+    Returns:
+        Bounds in (0, 1], the shape of `hits` (1 where hits == n).
+    """
+    from scipy.stats import beta
+
+    if n < 1 or not 0.0 < confidence < 1.0:
+        raise ValueError(f"need n >= 1 and confidence in (0, 1), got {n}, {confidence}")
+    hits = np.asarray(hits, dtype=np.float64)
+    if np.any(hits[~np.isnan(hits)] < 0) or np.any(hits[~np.isnan(hits)] > n):
+        raise ValueError(f"hits must lie in [0, {n}]")
+    below = np.where(hits < n, hits, 0.0)  # keeps beta's arguments valid where hits == n
+    bound = beta.ppf(confidence, below + 1.0, n - below)
+    return np.where(np.isnan(hits), np.nan, np.where(hits >= n, 1.0, bound))
+
+
 class LocalisationCounter:
     """Accumulates TP/FP/FN/TN over images for every (K_d, θ) in a grid.
 
@@ -242,6 +268,16 @@ class LocalisationCounter:
         tp, fp, fn = (self._counts[..., i].astype(np.float64) for i in range(3))
         denominator = 2 * tp + fp + fn
         return np.divide(2 * tp, denominator, out=np.zeros_like(tp), where=denominator > 0)
+
+    def clean_flagged_grid(self) -> np.ndarray:
+        """(K, T) float64: fraction of the obstacle-free images with a detection per grid point.
+
+        FP / (FP + TN): an obstacle-free image counts as FP when anything is detected on it. NaN
+        everywhere when no obstacle-free image was counted.
+        """
+        fp, tn = (self._counts[..., i].astype(np.float64) for i in (1, 3))
+        clean = fp + tn
+        return np.divide(fp, clean, out=np.full_like(fp, np.nan), where=clean > 0)
 
     def best(self) -> tuple[int, float, float]:
         """(K_d, θ, F1) maximising F1; ties go to the smaller K_d, then the smaller θ."""

@@ -8,6 +8,7 @@ from core.evaluate import (
     REQUIRED_KEYS,
     PrecomputedScores,
     best_setting,
+    clean_flagged,
     evaluate_folder,
     evaluate_samples,
     hits_by_obstacle,
@@ -69,6 +70,11 @@ def test_report_has_the_design_keys_and_sane_values():
     assert best_setting(report) == (report["k_best"], report["theta_best"])
     grid = report["f1_grid"]
     assert len(grid["f1"]) == len(grid["kernels"]) == 7 and len(grid["f1"][0]) == 19
+    # neg0's false alarm (0.8) is the only clean detection: 1 of 3 below θ 0.8, none above.
+    flagged = grid["clean_flagged"][grid["kernels"].index(7)]
+    at = {theta: flagged[j] for j, theta in enumerate(grid["thresholds"])}
+    assert at[0.5] == pytest.approx(1 / 3) == clean_flagged(report)
+    assert at[max(at)] == 0.0
     assert calls[-1] == (6, 6)
     per = {p["name"]: p for p in report["per_image"]}
     assert per["pos1"]["correct"] and per["neg0"]["found"] and not per["neg1"]["found"]

@@ -8,6 +8,7 @@ from core.metrics.localisation import (
     decisions,
     f1,
     precision,
+    rate_upper_bound,
     recall,
     seed_ground_truth,
 )
@@ -58,6 +59,40 @@ def test_counter_counts_tp_fp_fn_tn():
     assert counter.counts(3, 0.5) == Counts(tp=1, fp=1, fn=2, tn=1)
     assert counter.f1_grid()[0, 0] == pytest.approx(2 / (2 + 1 + 2))
     assert counter.n_positive.tolist() == [3]
+
+
+def test_clean_flagged_grid_is_the_share_of_clean_images_with_a_detection():
+    shape = (32, 32)
+    mask = np.ones(shape, np.uint8)
+    box = (8, 8, 16, 16)
+    counter = LocalisationCounter(kernels=(3,), thresholds=(0.3, 0.7))
+    assert np.isnan(counter.clean_flagged_grid()).all()  # no clean image yet
+    counter.update(blob(shape, box), mask, has_obstacle=True, box=box)  # never counted here
+    counter.update(blob(shape, (20, 20, 28, 28), 0.5), mask, has_obstacle=False, box=None)
+    counter.update(blob(shape, box, 0.9), mask, has_obstacle=False, box=None)
+    counter.update(np.zeros(shape, np.float32), mask, has_obstacle=False, box=None)
+    # θ = 0.3 fires on the 0.5 and the 0.9 clean images, θ = 0.7 on the 0.9 one only.
+    np.testing.assert_allclose(counter.clean_flagged_grid(), [[2 / 3, 1 / 3]])
+    counts = counter.counts(3, 0.7)
+    assert counter.clean_flagged_grid()[0, 1] == counts.fp / (counts.fp + counts.tn)
+
+
+def test_rate_upper_bound_matches_the_binomial_tail():
+    from scipy.stats import binom
+
+    n = 84
+    hits = np.array([0, 3, 6, 40, 83])
+    bound = rate_upper_bound(hits, n)
+    # Clopper-Pearson: at the bound, seeing `hits` or fewer has probability 1 - confidence.
+    np.testing.assert_allclose(binom.cdf(hits, n, bound), 0.05, rtol=1e-6)
+    assert bound[0] == pytest.approx(1 - 0.05 ** (1 / n))  # zero hits: closed form
+    assert np.all(np.diff(bound) > 0) and np.all(bound > hits / n)
+    assert rate_upper_bound(n, n) == 1.0
+    assert np.isnan(rate_upper_bound(np.array([np.nan, 1.0]), 10)[0])
+    with pytest.raises(ValueError, match="hits"):
+        rate_upper_bound(11, 10)
+    with pytest.raises(ValueError, match="confidence"):
+        rate_upper_bound(1, 10, confidence=1.0)
 
 
 def test_best_setting_and_grid_shape():
