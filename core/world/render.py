@@ -1588,6 +1588,20 @@ def _shadow_layer(
     return np.ascontiguousarray(layer[pad : pad + grid.height, pad : pad + grid.width])
 
 
+def _offframe_shade(spec: SceneSpec, tex, x, y, footprint) -> np.ndarray:
+    """(N,) shadow strength at ground points (x, y) of the shade cast from outside the frame.
+
+    Patches about 2-20 m across (a 100 m tile of smooth noise, thresholded with a soft edge),
+    dappled where leaves let the sun through; `SceneSpec.lighting.offframe_shade` is the depth.
+    The scale is a crop's: a 224 px crop along the track is often part in sun, part in shade.
+    """
+    field = tex.lookup(texture("noise5"), x, y, 100.0, footprint, slot=13, smooth=True)
+    patch = _smoothstep(0.5, 0.56, field)
+    gaps = tex.lookup(texture("fine0"), x, y, 9.0, footprint, slot=14, smooth=True)
+    patch = patch * (1.0 - 0.6 * _smoothstep(0.6, 0.8, gaps))
+    return (spec.lighting.offframe_shade * patch).astype(np.float32)
+
+
 def _lighting(spec: SceneSpec, world: _World) -> dict[str, object]:
     lighting = spec.lighting
     sky = np.asarray(spec.sky.zenith, np.float32)
@@ -1778,6 +1792,8 @@ def _render_grid(
             leafy = _shadow_layer(spec, world, grid, world.leafy).ravel()[gi]
             gaps = tex.lookup(texture("fine0"), px, py, 6.0, g["footprint"], slot=15, smooth=True)
             shadow = np.maximum(shadow, leafy * (1.0 - 0.75 * _smoothstep(0.55, 0.75, gaps)))
+        if spec.lighting.offframe_shade > 0 and spec.lighting.sun > 0.02:  # no sun, no shade
+            shadow = np.maximum(shadow, _offframe_shade(spec, tex, px, py, g["footprint"]))
         if spec.ground.wetness > 0:
             albedo *= 1.0 - 0.35 * spec.ground.wetness
         illum = light["ambient_rgb"][None, :] * (1.0 - 0.25 * shadow[:, None])

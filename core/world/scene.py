@@ -210,6 +210,9 @@ class LightingSpec:
         sun_colour: tint of direct light.
         headlights: the train's headlights light the track ahead (dusk and night).
         headlight_strength: their brightness relative to daylight.
+        offframe_shade: 0..1 depth of the soft-edged patches of shade, metres across, that trees,
+            buildings and bridges outside the frame (beside and behind the camera) and broken
+            cloud lay over the ground and the track in sunshine (0 = none).
     """
 
     time_of_day: str = "day"
@@ -218,10 +221,13 @@ class LightingSpec:
     sun_colour: Colour = (1.0, 0.97, 0.9)
     headlights: bool = False
     headlight_strength: float = 0.0
+    offframe_shade: float = 0.0
 
     def __post_init__(self) -> None:
         if self.time_of_day not in TIMES_OF_DAY:
             raise ValueError(f"time_of_day must be one of {TIMES_OF_DAY}, got {self.time_of_day!r}")
+        if not 0.0 <= self.offframe_shade <= 1.0:
+            raise ValueError(f"offframe_shade must be in [0, 1], got {self.offframe_shade}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -911,6 +917,28 @@ def _sample_ground(
     return dataclasses.replace(ground, **changes) if changes else ground
 
 
+# Sunny scenes with the shade of things outside the frame over the track (`offframe_shade`).
+OFFFRAME_SHADE_PROBABILITY = 0.4
+
+
+def offframe_shade(extra: np.random.Generator, lighting: LightingSpec) -> LightingSpec:
+    """Sometimes lay the shade of trees, buildings and bridges outside the frame over the ground.
+
+    Real sunny footage is full of it (a line through woods, a cutting, a town), and the world had
+    shadows only of what it draws. Crops part in sun and part in shade carry the track contrast
+    that real crops reach and the world's did not (the ``iqr`` statistic, `core.world.stats`),
+    and shade on clean track is a classic false alarm. Drawn last from `extra` (after every
+    older draw), so every other scene keeps its values; depth 0.5-1 of the direct sun.
+
+    Args:
+        extra: the scene's generator for later content.
+        lighting: a sunny daylight scene's lighting.
+    """
+    if extra.random() >= OFFFRAME_SHADE_PROBABILITY:
+        return lighting
+    return dataclasses.replace(lighting, offframe_shade=float(extra.uniform(0.5, 1.0)))
+
+
 def _sample_markings(
     rng: np.random.Generator, ground: GroundSpec, offsets: list[float]
 ) -> RoadMarkings:
@@ -1399,6 +1427,8 @@ def sample_scene(
         ground = dataclasses.replace(
             ground, wetness=max(ground.wetness, float(extra.uniform(0.5, 1.0)))
         )
+    if style == "train" and lighting.time_of_day == "day" and lighting.sun > 0:
+        lighting = offframe_shade(extra, lighting)
     sensor = _sample_sensor(rng, width)
     objects, catenary = _sample_objects(
         rng, offsets, ground, camera.fx * 1920.0 / width, len(offsets) + 1

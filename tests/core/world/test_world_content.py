@@ -262,6 +262,45 @@ def test_a_pole_shadow_darkens_what_it_covers_and_nothing_else():
     )
 
 
+def test_offframe_shade_darkens_patches_of_ground_and_track_in_sun_only():
+    sky = SkySpec(cloud_cover=0.0, hill_height_deg=0.0, treeline_height_deg=0.0)
+    spec = straight_spec(sky=sky, lighting=LightingSpec(ambient=0.5, sun=0.8))
+
+    def shade(depth, sun=0.8):
+        lighting = dataclasses.replace(spec.lighting, offframe_shade=depth, sun=sun)
+        return render(dataclasses.replace(spec, lighting=lighting), effects=False)
+
+    lit = render(spec, effects=False)
+    shaded = shade(1.0)
+    np.testing.assert_array_equal(lit.rail_mask, shaded.rail_mask)
+    diff = luma(shaded.image) - luma(lit.image)
+    ground = ~np.isnan(lateral_x(spec))
+    dark = diff < -10.0
+    assert diff.max() <= 1.0  # nothing brightens
+    assert 0.1 < dark[ground].mean() < 0.9  # patches, not the whole ground
+    assert dark[lit.rail_mask > 0].any()  # over the track too
+    assert not dark[~ground].any()  # never the sky
+    half = luma(shade(0.5).image) - luma(lit.image)
+    assert diff[dark].mean() < half[dark].mean() < 0.0  # shallower shade, lighter
+    # Under an overcast sky there is no shade to see.
+    assert shade(1.0, sun=0.0).image.tobytes() == shade(0.0, sun=0.0).image.tobytes()
+
+
+def test_offframe_shade_is_drawn_in_sunny_training_scenes_only():
+    specs = [sample_scene(seed, width=320, height=180) for seed in range(300)]
+    sunny = [s for s in specs if s.lighting.time_of_day == "day" and s.lighting.sun > 0]
+    shaded = [s.lighting.offframe_shade for s in sunny if s.lighting.offframe_shade > 0]
+    assert 0.3 < len(shaded) / len(sunny) < 0.5
+    assert min(shaded) >= 0.5 and max(shaded) <= 1.0
+    assert all(s.lighting.offframe_shade == 0 for s in specs if s.lighting.time_of_day != "day")
+    held = [sample_scene(seed, width=320, height=180, style="heldout") for seed in range(100)]
+    assert all(s.lighting.offframe_shade == 0 for s in held)
+    record = json.loads(json.dumps(sunny[0].to_json()))
+    assert SceneSpec.from_json(record) == sunny[0]
+    with pytest.raises(ValueError, match="offframe_shade"):
+        LightingSpec(offframe_shade=1.5)
+
+
 def test_cast_shadow_geometry():
     sun = np.array([0.0, math.cos(math.radians(45.0)), math.sin(math.radians(45.0))])
     ground = render_module._cast_on_ground(np.array([[1.0, 2.0, 3.0]]), sun)
