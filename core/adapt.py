@@ -705,6 +705,7 @@ def pick_setting(
     f1 = np.asarray(grid["f1"], dtype=np.float64)
     allowed = np.ones_like(f1, dtype=bool)
     rates = grid.get("clean_flagged")
+    # Counts back from the rates: n - n_pos clean crops under gt="flag", which core adapt uses.
     n_clean = int(report.get("n", 0)) - int(report.get("n_pos", 0))
     if flag_target is not None and rates is not None and n_clean > 0:
         flagged = np.rint(np.asarray(rates, dtype=np.float64) * n_clean)

@@ -343,6 +343,11 @@ def _strip(line_xy: np.ndarray, width_m: float) -> np.ndarray:
     return np.concatenate([line_xy - half, (line_xy + half)[::-1]])
 
 
+def _casts_shadows(spec: SceneSpec, sun: np.ndarray) -> bool:
+    """Is the sun strong and high enough (> 4° above the horizon) to cast visible shadows?"""
+    return spec.lighting.sun > 0.02 and sun[2] > math.sin(math.radians(4.0))
+
+
 def _build_world(spec: SceneSpec) -> _World:
     camera = spec.camera
     centre = camera.centre_world
@@ -350,7 +355,7 @@ def _build_world(spec: SceneSpec) -> _World:
     fields = tuple(_TrackField(t, ts) for t, ts in zip(tracks, spec.tracks, strict=True))
     placer = _Placer(main_track_frame(spec))
     sun = _sun_vector(spec)
-    has_sun = spec.lighting.sun > 0.02 and sun[2] > math.sin(math.radians(4.0))
+    has_sun = _casts_shadows(spec, sun)
     prims: list[_Prim] = []
     wires: list[_Wire] = []
     shadows: list[tuple[np.ndarray, float]] = []
@@ -1792,7 +1797,7 @@ def _render_grid(
             leafy = _shadow_layer(spec, world, grid, world.leafy).ravel()[gi]
             gaps = tex.lookup(texture("fine0"), px, py, 6.0, g["footprint"], slot=15, smooth=True)
             shadow = np.maximum(shadow, leafy * (1.0 - 0.75 * _smoothstep(0.55, 0.75, gaps)))
-        if spec.lighting.offframe_shade > 0 and spec.lighting.sun > 0.02:  # no sun, no shade
+        if spec.lighting.offframe_shade > 0 and _casts_shadows(spec, world.sun):
             shadow = np.maximum(shadow, _offframe_shade(spec, tex, px, py, g["footprint"]))
         if spec.ground.wetness > 0:
             albedo *= 1.0 - 0.35 * spec.ground.wetness
