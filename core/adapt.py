@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from core.evaluate import grid_at, pick_setting
 from core.io.weights import DEFAULT_DETECTOR
 
 Progress = Callable[[dict[str, Any]], None]
@@ -55,11 +56,6 @@ ANCHOR = 0.01
 # receptive field, whose errors differ most from local_rf21's (docs/BENCHMARKS.md, seventeenth
 # session).
 ENSEMBLE_PARTNER = "local_rf51"
-# A held-out set of a few dozen crops cannot rank (K, θ) settings closer than this in F1.
-SETTING_TOLERANCE = 0.02
-# The shipped (K, θ) must be shown (95 % confidence) to flag at most this share of obstacle-free
-# crops (`pick_setting`): issue #13's limit under the battery (<= 15 % on real frames).
-CLEAN_FLAG_TARGET = 0.12
 
 
 @dataclass(frozen=True, slots=True)
@@ -427,7 +423,19 @@ def adapt_recipe(
         threads=settings.threads,
         log_every=10,
     )
+    config["eval"] = line_eval()
     return config
+
+
+def line_eval() -> dict[str, Any]:
+    """An adapted recipe's ``[eval]``: the default grid, and the bounded pick.
+
+    The line's held-out frames choose the default (`holdout_metrics`), over the grid every
+    adaptation so far was measured with, whatever the base's own validation used.
+    """
+    from core.config import LocalEvalConfig, to_dict
+
+    return {**to_dict(LocalEvalConfig()), "pick": "bounded"}
 
 
 def ensemble_recipe(
@@ -458,7 +466,6 @@ def ensemble_recipe(
         )
         write_text(path, to_toml(config, header))
         members.append(str(path.resolve()))
-    first = base_cards[0]["resolved_config"]
     names = bases_name(base_cards, settings.bases)
     return {
         "recipe": {
@@ -468,7 +475,7 @@ def ensemble_recipe(
             "description": f"{names} adapted to a line by core adapt and averaged ({out.stem})",
         },
         "ensemble": {"members": members, "threads": settings.threads},
-        "eval": dict(first.get("eval") or {}),
+        "eval": line_eval(),
     }
 
 
@@ -659,68 +666,17 @@ def holdout_metrics(
         default=default,
     )
     kernel, theta = pick_setting(report)
-    grid = report["f1_grid"]
-    at = (grid["kernels"].index(kernel), grid["thresholds"].index(theta))
+    at_pick = grid_at(report, kernel, theta)
     return {
         **{k: report.get(k) for k in CARD_METRIC_KEYS},
         "k_pick": kernel,
         "theta_pick": theta,
-        "f1_pick": grid["f1"][at[0]][at[1]],
-        "clean_flagged_pick": grid["clean_flagged"][at[0]][at[1]],
+        "f1_pick": at_pick["f1"],
+        "clean_flagged_pick": at_pick["clean_flagged"],
         "f1_default": report["f1_default"],
         "clean_flagged": clean_flagged(report),
         "default": [int(default[0]), float(default[1])],
     }
-
-
-def pick_setting(
-    report: dict[str, Any],
-    tolerance: float = SETTING_TOLERANCE,
-    flag_target: float | None = CLEAN_FLAG_TARGET,
-) -> tuple[int, float]:
-    """The (K, θ) to ship: the best F1 whose false alarms are shown to stay in bound, cautiously.
-
-    1. Candidates: the settings of the report's F1 grid at which the share of obstacle-free
-       crops flagged is, with 95 % confidence, at most `flag_target` (one-sided Clopper-Pearson
-       bound on the count, `core.metrics.localisation.rate_upper_bound`). When no setting shows
-       that (too few clean crops: 0 of 20 flagged still bounds at 14 %), the settings flagging
-       the fewest. Every setting when `flag_target` is None or the report has no clean crop.
-    2. Of the candidates scoring at least their best F1 - `tolerance`: the highest threshold θ,
-       then the largest kernel K. A small held-out set cannot tell those settings apart, and of
-       equals the one raising fewer alarms is the one to ship.
-
-    Why a bound and not the rate seen: the held-out frames are few and from the adaptation's own
-    line. For the ensemble adapted on the stand-in line, the setting with the best held-out F1
-    flagged 7 % of those frames' clean crops and 23 % of the test frames' (docs/BENCHMARKS.md,
-    nineteenth session).
-
-    Args:
-        report: a `core.evaluate` report (``f1_grid`` with ``clean_flagged``, ``n``, ``n_pos``).
-        tolerance: F1 below the best still counted as equal.
-        flag_target: largest share of clean crops a shipped setting may flag.
-    """
-    from core.metrics.localisation import rate_upper_bound
-
-    grid = report["f1_grid"]
-    f1 = np.asarray(grid["f1"], dtype=np.float64)
-    allowed = np.ones_like(f1, dtype=bool)
-    rates = grid.get("clean_flagged")
-    # Counts back from the rates: n - n_pos clean crops under gt="flag", which core adapt uses.
-    n_clean = int(report.get("n", 0)) - int(report.get("n_pos", 0))
-    if flag_target is not None and rates is not None and n_clean > 0:
-        flagged = np.rint(np.asarray(rates, dtype=np.float64) * n_clean)
-        allowed = rate_upper_bound(flagged, n_clean) <= flag_target
-        if not allowed.any():
-            allowed = flagged == flagged.min()
-    best = float(f1[allowed].max())
-    near = [
-        (float(theta), int(kernel))
-        for i, kernel in enumerate(grid["kernels"])
-        for j, theta in enumerate(grid["thresholds"])
-        if allowed[i, j] and f1[i, j] >= best - tolerance
-    ]
-    theta, kernel = max(near)
-    return kernel, theta
 
 
 # ---------------------------------------------------------------------------------------------

@@ -539,12 +539,41 @@ class PatchSamplingConfig:
             raise ValueError("sampling.pasted_size must satisfy 0 < min <= max <= 1")
 
 
+DEFAULT_PICKS = ("best", "bounded", "robust")
+
+
 @dataclass(frozen=True, slots=True)
 class LocalEvalConfig:
-    """``[eval]`` of a PatchClass recipe: the (K, θ) grid searched on the validation set."""
+    """``[eval]`` of a detector recipe: the (K, θ) grid and how the card's default is chosen.
+
+    Attributes:
+        kernels: K_d grid searched on the validation set (odd px).
+        thresholds: θ grid in (0, 1).
+        pick: how the card's default (K_d, θ) is chosen on the validation set:
+            "best", the F1 arg-max; "bounded", `core.evaluate.pick_setting` (the setting shown
+            to flag at most 12 % of clean crops, then the most cautious within 0.02 F1);
+            "robust", the same rule under every corruption of `pick_corruptions` applied to the
+            validation set as well (`core.robustness.robust_setting`).
+        pick_corruptions: battery corruptions for "robust" (names from `core.robustness`;
+            empty = the whole battery; the unchanged set always counts).
+        pick_limit: validation images the corrupted runs use (spread over the set; 0 = all).
+    """
 
     kernels: tuple[int, ...] = (7, 11, 15, 21, 29, 35, 51)
     thresholds: tuple[float, ...] = tuple(round(0.05 * i, 2) for i in range(1, 20))
+    pick: str = "best"
+    pick_corruptions: tuple[str, ...] = ()
+    pick_limit: int = 0
+
+    def __post_init__(self) -> None:
+        if self.pick not in DEFAULT_PICKS:
+            raise ValueError(f"eval.pick must be one of {DEFAULT_PICKS}, got {self.pick!r}")
+        if self.pick_corruptions:
+            from core.robustness import select_corruptions  # raises on an unknown name
+
+            select_corruptions(self.pick_corruptions)
+        if self.pick_limit < 0:
+            raise ValueError("eval.pick_limit must be >= 0")
 
 
 @dataclass(frozen=True, slots=True)

@@ -394,3 +394,135 @@ def clean_flagged(report: dict[str, Any]) -> float | None:
 def best_setting(report: dict[str, Any]) -> tuple[int, float]:
     """(K_d, θ) maximising F1 in a report (ties: smallest K_d, then smallest θ)."""
     return int(report["k_best"]), float(report["theta_best"])
+
+
+# A held-out set of a few dozen crops cannot rank (K, θ) settings closer than this in F1.
+SETTING_TOLERANCE = 0.02
+# The shipped (K, θ) must be shown (95 % confidence) to flag at most this share of obstacle-free
+# crops (`pick_setting`): issue #13's limit under the battery (<= 15 % on real frames).
+CLEAN_FLAG_TARGET = 0.12
+
+
+def grid_at(report: dict[str, Any], kernel: int, theta: float) -> dict[str, float | None]:
+    """F1 and the share of clean crops flagged at one (K_d, θ) of a report's ``f1_grid``.
+
+    Raises:
+        ValueError: the setting is not on the grid.
+    """
+    grid = report["f1_grid"]
+    i, j = list(grid["kernels"]).index(kernel), list(grid["thresholds"]).index(theta)
+    rates = grid.get("clean_flagged")
+    flagged = None if rates is None else rates[i][j]
+    return {"f1": float(grid["f1"][i][j]), "clean_flagged": None if flagged is None else flagged}
+
+
+def describe_default(localise: dict[str, Any] | None) -> str:
+    """How a card's default (K_d, θ) was chosen, in words (its ``localise.pick`` record)."""
+    pick = (localise or {}).get("pick") or {}
+    rule = pick.get("rule")
+    if rule == "bounded":
+        return (
+            f"the most cautious setting within {SETTING_TOLERANCE} of the best validation F1 of "
+            f"those shown to flag at most {pick.get('flag_target', CLEAN_FLAG_TARGET):.0%} of "
+            "the clean validation crops"
+        )
+    if rule == "robust":
+        at_pick = (pick.get("at_pick") or {}).items()
+        flagged = {k: v["clean_flagged"] for k, v in at_pick if v["clean_flagged"] is not None}
+        worst = max(flagged, key=flagged.get) if flagged else None
+        text = (
+            f"the most cautious setting within {SETTING_TOLERANCE} of the best F1, averaged over "
+            f"the validation set unchanged and under {len(pick.get('corruptions', []))} "
+            f"corruptions of the battery, of those shown to flag at most "
+            f"{pick.get('flag_target', CLEAN_FLAG_TARGET):.0%} of its clean crops pooled over "
+            "all of them"
+        )
+        if worst is not None:
+            text += f" (most flagged: {flagged[worst]:.0%}, under {worst})"
+        return text
+    return "the best F1 on the validation set"
+
+
+def _clean_count(report: dict[str, Any]) -> int:
+    # Robustness entries say it; an evaluate report has n - n_pos clean crops under gt="flag"
+    # (the rule every caller of pick_setting uses).
+    if report.get("n_clean") is not None:
+        return int(report["n_clean"])
+    return int(report.get("n", 0)) - int(report.get("n_pos", 0))
+
+
+def pick_setting(
+    reports: dict[str, Any] | Sequence[dict[str, Any]],
+    tolerance: float = SETTING_TOLERANCE,
+    flag_target: float | None = CLEAN_FLAG_TARGET,
+) -> tuple[int, float]:
+    """The (K_d, θ) to ship: the best F1 whose false alarms are shown to stay in bound, cautiously.
+
+    `reports` is one report (a validation set, a line's held-out frames) or several over one
+    (K_d, θ) grid: the same set unchanged and under each corruption of the battery
+    (`core.robustness.robust_setting`), so that the setting is chosen for the cameras, light and
+    weather the battery stands for, not only for the set's own look.
+
+    1. Candidates: the settings at which the share of obstacle-free crops flagged, pooled over
+       the reports (every corrupted copy of a clean crop counts as one more clean crop), is
+       shown with 95 % confidence to be at most `flag_target` (one-sided Clopper-Pearson bound
+       on the pooled count, `core.metrics.localisation.rate_upper_bound`). When no setting shows
+       that (too few clean crops: 0 of 20 flagged still bounds at 14 %), the settings with the
+       lowest bound. Every setting when `flag_target` is None or no report has a clean crop.
+    2. Of the candidates whose F1, averaged over the reports, is at least their best minus
+       `tolerance`: the highest threshold θ, then the largest kernel K_d. A set of a few hundred
+       crops cannot tell those settings apart, and of equals the one raising fewer alarms is the
+       one to ship.
+
+    Why a bound and not the rate seen: the held-out frames are few and from the adaptation's own
+    line. For the ensemble adapted on the stand-in line, the setting with the best held-out F1
+    flagged 7 % of those frames' clean crops and 23 % of the test frames' (docs/BENCHMARKS.md,
+    nineteenth session). Why pooled and not under every corruption: demanding the bound under
+    the worst corruption drove `local_rf21` to θ = 0.99 and cost 0.16-0.29 F1 on every test set
+    (docs/BENCHMARKS.md, twentieth session).
+
+    Args:
+        reports: `core.evaluate` reports or robustness entries, each with ``f1_grid`` (``f1``,
+            ``clean_flagged``, the same ``kernels`` and ``thresholds``) and ``n`` / ``n_pos``
+            (or ``n_clean``).
+        tolerance: F1 below the best still counted as equal.
+        flag_target: largest share of clean crops a shipped setting may flag.
+
+    Raises:
+        ValueError: no report, or reports over different grids.
+    """
+    from core.metrics.localisation import rate_upper_bound
+
+    reports = [reports] if isinstance(reports, dict) else list(reports)
+    if not reports:
+        raise ValueError("pick_setting needs at least one report")
+    grid = reports[0]["f1_grid"]
+    axes = (list(grid["kernels"]), list(grid["thresholds"]))
+    if any(
+        (list(r["f1_grid"]["kernels"]), list(r["f1_grid"]["thresholds"])) != axes for r in reports
+    ):
+        raise ValueError("pick_setting: the reports' (K_d, θ) grids differ")
+    f1_mean = np.mean([np.asarray(r["f1_grid"]["f1"], dtype=np.float64) for r in reports], axis=0)
+    flagged = np.zeros_like(f1_mean)
+    n_clean = 0
+    for report in reports:
+        rates = report["f1_grid"].get("clean_flagged")
+        clean = _clean_count(report)
+        if rates is not None and clean > 0:
+            flagged += np.rint(np.asarray(rates, dtype=np.float64) * clean)
+            n_clean += clean
+    allowed = np.ones_like(f1_mean, dtype=bool)
+    if flag_target is not None and n_clean > 0:
+        bound = rate_upper_bound(flagged, n_clean)
+        allowed = bound <= flag_target
+        if not allowed.any():
+            allowed = bound == bound.min()
+    best = float(f1_mean[allowed].max())
+    near = [
+        (float(theta), int(kernel))
+        for i, kernel in enumerate(axes[0])
+        for j, theta in enumerate(axes[1])
+        if allowed[i, j] and f1_mean[i, j] >= best - tolerance
+    ]
+    theta, kernel = max(near)
+    return kernel, theta

@@ -437,8 +437,9 @@ def robustness_report(
         card's default K_d, θ), ``clean_flagged`` (fraction of obstacle-free images with a
         detection at the default), ``clean_rail_score`` (mean anomaly score over every rail pixel
         of the obstacle-free images pooled; ``clean_rail_score_per_crop``: the mean of per-image
-        means), ``ap``, ``fpr95``, ``n``, ``n_pos``, ``n_clean`` and ``seconds``. Fractions and
-        scores lie in [0, 1]; the clean figures are None when the set has no clean image.
+        means), ``ap``, ``fpr95``, ``n``, ``n_pos``, ``n_clean``, ``f1_grid`` (the evaluate
+        report's F1 and clean-flagged grids) and ``seconds``. Fractions and scores lie in [0, 1];
+        the clean figures are None when the set has no clean image.
 
     Raises:
         ValueError: an unknown corruption, limit < 1, or a sample without a rail mask.
@@ -484,6 +485,9 @@ def robustness_report(
             "n": report["n"],
             "n_pos": report["n_pos"],
             "n_clean": n_clean,
+            # F1 and clean crops flagged at every (K, θ), so a setting can be chosen across
+            # corruptions (`core.evaluate.pick_setting`).
+            "f1_grid": report["f1_grid"],
             "seconds": round(time.perf_counter() - start, 3),
         }
         results[corruption.name] = entry
@@ -500,6 +504,75 @@ def robustness_report(
         "descriptions": {c.name: c.description for c in chosen},
         "corruptions": results,
     }
+
+
+def robust_setting(
+    detector: Any,
+    data_dir: str | os.PathLike,
+    unchanged: dict[str, Any],
+    *,
+    corruptions: Sequence[str],
+    limit: int | None = None,
+    seed: int = 0,
+    kernels: Sequence[int] = DENSITY_KERNELS,
+    thresholds: Sequence[float] = THRESHOLDS,
+    progress: Progress | None = None,
+) -> tuple[int, float, dict[str, Any]]:
+    """The (K_d, θ) a detector should ship with so that it holds under the battery.
+
+    `core.evaluate.pick_setting` over the set unchanged and the set under each corruption:
+    the setting shown to flag at most `CLEAN_FLAG_TARGET` of the clean crops pooled over all of
+    them, then the most cautious within `SETTING_TOLERANCE` of the best F1 averaged over them. A
+    validation set of the training world underestimates the false alarms of footage that looks
+    different; the battery's casts, exposures and weather stand in for that difference.
+
+    Args:
+        detector: as for `robustness_report`.
+        data_dir: the folder-format set (a recipe's validation set).
+        unchanged: the `core.evaluate` report of the whole set unchanged, over the same grid.
+        corruptions: battery names (empty: the whole battery; "none" is `unchanged`).
+        limit: images of the set the corrupted runs use (`spread_indices`; None = all).
+        seed: seed of the random corruptions.
+        kernels: K_d grid, the one `unchanged` was made with.
+        thresholds: θ grid, the one `unchanged` was made with.
+        progress: progress(done, total) over the corrupted runs.
+
+    Returns:
+        (K_d, θ, record): the record (JSON-ready, for the card) names the rule, the corruptions,
+        the images used and, per corruption, F1 and the share of clean crops flagged at the
+        chosen setting.
+    """
+    from core.evaluate import CLEAN_FLAG_TARGET, SETTING_TOLERANCE, grid_at, pick_setting
+
+    names = [c.name for c in select_corruptions(corruptions) if c.name != "none"]
+    entries: dict[str, dict[str, Any]] = {"none": unchanged}
+    n_corrupted = 0
+    if names:
+        report = robustness_report(
+            detector,
+            data_dir,
+            corruptions=names,
+            limit=limit,
+            seed=seed,
+            kernels=kernels,
+            thresholds=thresholds,
+            progress=progress,
+        )
+        entries.update(report["corruptions"])
+        n_corrupted = report["n"]
+    kernel, theta = pick_setting(list(entries.values()), SETTING_TOLERANCE, CLEAN_FLAG_TARGET)
+    at_pick = {name: grid_at(entry, kernel, theta) for name, entry in entries.items()}
+    record = {
+        "rule": "robust",
+        "flag_target": CLEAN_FLAG_TARGET,
+        "tolerance": SETTING_TOLERANCE,
+        "corruptions": names,
+        "images_unchanged": int(unchanged["n"]),
+        "images_corrupted": int(n_corrupted),
+        "seed": int(seed),
+        "at_pick": at_pick,
+    }
+    return kernel, theta, record
 
 
 def _iou(predicted: np.ndarray, target: np.ndarray) -> tuple[float, int, int]:

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import streamlit as st
 
+from core.evaluate import describe_default
 from ui import cache, state
 from ui.cache import SAMPLES, Picture
 
@@ -94,6 +95,7 @@ def weights_card(name: str) -> None:
         "receptive field K_p": f"{k_p} px" if k_p else "n/a",
         "default K / theta": f"{localise.get('density_kernel', '?')} / "
         f"{localise.get('threshold', '?')}",
+        "default chosen as": describe_default(localise),
         "parameters": f"{card.get('num_params', '?'):,}"
         if isinstance(card.get("num_params"), int)
         else "?",

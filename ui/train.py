@@ -14,7 +14,8 @@ from pathlib import Path
 
 import streamlit as st
 
-from core.adapt import CLEAN_FLAG_TARGET, ENSEMBLE_PARTNER, SETTING_TOLERANCE
+from core.adapt import ENSEMBLE_PARTNER
+from core.evaluate import CLEAN_FLAG_TARGET, SETTING_TOLERANCE
 from ui import cache, common, state
 
 # A weights name becomes a file name and a URL value: keep it plain.

@@ -40,16 +40,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--progress", type=Path, default=None, help="append JSON progress lines to this file"
     )
     parser.add_argument("--no-eval", action="store_true", help="skip the validation metrics")
+    parser.add_argument(
+        "--validate-only",
+        action="store_true",
+        help="train nothing: rerun the validation and default (K, θ) of the weights at --out "
+        "(default the shipped ones) as the recipe's [eval] now says, and rewrite their card",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from core.config import load_recipe
-    from core.train.run import ProgressSink, TrainOptions, recipe_reference, train_recipe
+    from core.train.run import (
+        ProgressSink,
+        TrainOptions,
+        recipe_reference,
+        revalidate,
+        train_recipe,
+    )
 
     recipe = load_recipe(args.recipe, args.overrides)
     name = recipe.recipe.name
+    if args.validate_only:
+        card = revalidate(
+            recipe,
+            args.out or REPO_ROOT / "weights_recipes" / f"{name}.safetensors",
+            run_dir=args.run_dir or REPO_ROOT / "runs" / f"{name}_validation",
+            sink=ProgressSink(args.progress, args.quiet),
+            recipe_reference=recipe_reference(args.recipe),
+            overrides=tuple(args.overrides),
+        )
+        print(json.dumps({k: card[k] for k in ("metrics", "localise")}, indent=2))
+        return 0
     card = train_recipe(
         recipe,
         args.out or REPO_ROOT / "weights_recipes" / f"{name}.safetensors",

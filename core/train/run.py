@@ -178,6 +178,77 @@ def train_recipe(
     return card
 
 
+REVALIDATED_KINDS = ("patchclass", "patchdiff", "ensemble")
+
+
+def revalidate(
+    recipe,
+    weights_path: Path,
+    *,
+    run_dir: Path,
+    sink,
+    recipe_reference: str = "",
+    overrides: tuple[str, ...] = (),
+) -> dict[str, Any]:
+    """Rerun a trained detector's validation and default (K_d, θ) as its recipe's ``[eval]`` says.
+
+    For weights trained by `recipe` before its ``[eval]`` changed (a new grid or ``pick`` rule):
+    nothing retrains. The card's ``metrics``, ``localise``, ``resolved_config`` and ``overrides``
+    are rewritten (atomically) and ``revalidated`` says when; the training fields stay, and the
+    weights file is not touched, so its sha256 stays true. The validation set is the recipe's,
+    rendered by today's world code.
+
+    Raises:
+        ValueError: a recipe kind without a detector validation, or a recipe that differs from
+            the one in the card beyond ``[eval]`` (those weights need retraining).
+        FileNotFoundError / WeightsError: no such weights, or a bad card.
+    """
+    import dataclasses
+    from datetime import UTC, datetime
+
+    import torch
+
+    from core.config import load_recipe, parse_recipe, to_dict
+    from core.detect.reconstruction import detector_from_weights
+    from core.io.images import write_text
+    from core.io.weights import card_path, load_card
+
+    kind = recipe.recipe.kind
+    if kind not in REVALIDATED_KINDS:
+        raise ValueError(f"--validate-only works for {', '.join(REVALIDATED_KINDS)} recipes")
+    card = load_card(weights_path)
+    trained = parse_recipe(card["resolved_config"])
+    if dataclasses.replace(trained, eval=recipe.eval) != recipe:
+        raise ValueError(
+            f"{weights_path}: the recipe differs from the one these weights were trained with "
+            f"beyond [eval] (their overrides: {card.get('overrides') or 'none'}); give the same "
+            "overrides, or retrain"
+        )
+    torch.set_num_threads((recipe.ensemble if kind == "ensemble" else recipe.train).threads)
+    detector = detector_from_weights(weights_path)
+    if kind == "ensemble":  # its validation set is the first member's (train_ensemble)
+        first = load_recipe(member_recipe_path(recipe.ensemble.members[0]))
+        metrics, localise = validate_detector(
+            detector, dataclasses.replace(first, eval=recipe.eval), run_dir, sink
+        )
+    else:
+        metrics, localise = validate_detector(detector, recipe, run_dir, sink)
+    card.update(
+        {
+            "metrics": metrics,
+            "localise": localise,
+            "resolved_config": to_dict(recipe),
+            "overrides": list(overrides),
+            "recipe": recipe_reference or card.get("recipe", ""),
+            "revalidated": datetime.now(UTC).isoformat(timespec="seconds"),
+        }
+    )
+    text = json.dumps(card, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+    write_text(card_path(weights_path), text)
+    sink({"phase": "done", "message": f"rewrote {card_path(weights_path)}"})
+    return card
+
+
 def recipe_reference(path: Path) -> str:
     """A recipe path as a card names it: relative to the repository when inside it."""
     resolved = path.resolve()
@@ -437,7 +508,7 @@ def validate_detector(
     ``run_dir / report_name``.
     """
     from core.data.synth import write_fishy
-    from core.evaluate import CARD_METRIC_KEYS, best_setting, evaluate_folder
+    from core.evaluate import CARD_METRIC_KEYS, evaluate_folder
     from core.train.data import _is_complete, _mark_complete, cache_dir
 
     data = recipe.data
@@ -457,12 +528,46 @@ def validate_detector(
         thresholds=recipe.eval.thresholds,
         progress=lambda i, n: sink({"phase": "eval", "done": i, "total": n}),
     )
-    kernel, threshold = best_setting(report)
-    summary = {k: report.get(k) for k in CARD_METRIC_KEYS}
-    metrics = {"fishy_val": {"seed": data.val_seed, **summary}}
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / report_name).write_text(json.dumps(report, indent=2), encoding="utf-8")
-    return metrics, {"density_kernel": int(kernel), "threshold": float(threshold)}
+    summary = {k: report.get(k) for k in CARD_METRIC_KEYS}
+    metrics = {"fishy_val": {"seed": data.val_seed, **summary}}
+    return metrics, _pick_default(detector, report, folder / "set", recipe.eval, sink)
+
+
+def _pick_default(detector, report: dict, set_dir: Path, choice, sink) -> dict[str, Any]:
+    """The card's ``localise``: the default (K_d, θ) by the recipe's ``eval.pick`` rule.
+
+    "best" is the validation F1 arg-max; "bounded" and "robust" add ``pick``, what the rule saw
+    at the chosen setting (`core.evaluate.pick_setting`, `core.robustness.robust_setting`).
+    """
+    from core.evaluate import CLEAN_FLAG_TARGET, best_setting, grid_at, pick_setting
+
+    if choice.pick == "best":
+        kernel, threshold = best_setting(report)
+        return {"density_kernel": int(kernel), "threshold": float(threshold)}
+    if choice.pick == "bounded":
+        kernel, threshold = pick_setting(report)
+        record = {
+            "rule": "bounded",
+            "flag_target": CLEAN_FLAG_TARGET,
+            **grid_at(report, kernel, threshold),
+        }
+    else:
+        from core.robustness import robust_setting
+
+        sink({"phase": "eval", "message": "choosing the default under the corruption battery"})
+        kernel, threshold, record = robust_setting(
+            detector,
+            set_dir,
+            report,
+            corruptions=choice.pick_corruptions,
+            limit=choice.pick_limit or None,
+            kernels=choice.kernels,
+            thresholds=choice.thresholds,
+            progress=lambda i, n: sink({"phase": "eval", "done": i, "total": n}),
+        )
+    return {"density_kernel": int(kernel), "threshold": float(threshold), "pick": record}
 
 
 def train_autoencoder(

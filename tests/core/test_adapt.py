@@ -217,49 +217,6 @@ def test_uploaded_photos_become_frames_and_bad_ones_write_nothing(tmp_path):
         write_uploaded_frames(uploads[:2], tmp_path / "few")
 
 
-def test_pick_setting_takes_the_most_conservative_near_best_setting():
-    from core.adapt import pick_setting
-
-    report = {
-        "f1_grid": {
-            "kernels": [7, 11],
-            "thresholds": [0.5, 0.85, 0.9, 0.95],
-            "f1": [[0.70, 0.873, 0.86, 0.80], [0.71, 0.865, 0.859, 0.83]],
-        }
-    }
-    # Best 0.873 at (7, 0.85); within 0.02: (7, 0.9) 0.86 and (11, 0.9) 0.859 -> highest θ, then K.
-    assert pick_setting(report, 0.02) == (11, 0.9)
-    assert pick_setting(report, 0.0) == (7, 0.85)  # no tolerance: the arg-max
-    assert pick_setting(report, 0.05) == (11, 0.95)
-
-
-def test_pick_setting_keeps_false_alarms_provably_under_the_target():
-    from core.adapt import pick_setting
-
-    grid = {
-        "kernels": [7, 11],
-        "thresholds": [0.85, 0.9, 0.95],
-        "f1": [[0.90, 0.88, 0.80], [0.89, 0.86, 0.84]],
-        # Of 100 clean crops: 30, 20, 5 / 25, 8, 3 flagged. 95 % upper bounds: 5 -> 10.3 %,
-        # 8 -> 14.1 %, 3 -> 7.6 %; every other count is above 15 %.
-        "clean_flagged": [[0.30, 0.20, 0.05], [0.25, 0.08, 0.03]],
-    }
-    report = {"n": 200, "n_pos": 100, "f1_grid": grid}
-    # The best F1 (0.90) flags 30 %; shown under 12 %: (7, 0.95) 0.80 and (11, 0.95) 0.84.
-    assert pick_setting(report, 0.02, 0.12) == (11, 0.95)
-    # Under 15 % admits (11, 0.9) at 0.86; (11, 0.95) is within 0.02 of it and more cautious.
-    assert pick_setting(report, 0.02, 0.15) == (11, 0.95)
-    assert pick_setting(report, 0.0, 0.15) == (11, 0.9)
-    # No target: the most cautious within 0.02 of the arg-max, as before.
-    assert pick_setting(report, 0.02, None) == (7, 0.9)
-    # 10 clean crops cannot show 12 % (0 of 10 bounds at 26 %): the fewest alarms, best F1.
-    few = {"n": 110, "n_pos": 100, "f1_grid": {**grid, "clean_flagged": [[0.3, 0.1, 0.0]] * 2}}
-    assert pick_setting(few, 0.02, 0.12) == (11, 0.95)
-    # A report without clean crops: the whole grid counts.
-    none = {"n": 100, "n_pos": 100, "f1_grid": {**grid, "clean_flagged": [[None] * 3] * 2}}
-    assert pick_setting(none) == (7, 0.9)
-
-
 def fake_frame_pool(config, working_size, *, validation=False, **kwargs):
     """The proposer's world part without rendering: the line's own frames only."""
     from core.train.data import FramePool, _read_frames_folder, frame_shape

@@ -1,6 +1,7 @@
 import pytest
 
 from core.config import (
+    LocalEvalConfig,
     PatchClassRecipe,
     RailMaskRecipe,
     TrainConfig,
@@ -163,3 +164,13 @@ def test_ensemble_recipes_name_at_least_two_member_recipes():
         parse_recipe({**base, "ensemble": {"members": ["a.toml"]}})
     with pytest.raises(ValueError, match="missing required key"):
         parse_recipe(base)
+
+
+def test_eval_pick_is_checked():
+    with pytest.raises(ValueError, match="eval.pick must be one of"):
+        LocalEvalConfig(pick="argmax")
+    assert LocalEvalConfig(pick="robust").pick_corruptions == ()  # the whole battery
+    with pytest.raises(ValueError, match="unknown corruption"):
+        LocalEvalConfig(pick="robust", pick_corruptions=("sepia",))
+    with pytest.raises(ValueError, match="pick_limit"):
+        LocalEvalConfig(pick_limit=-1)

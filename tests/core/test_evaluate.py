@@ -9,9 +9,12 @@ from core.evaluate import (
     PrecomputedScores,
     best_setting,
     clean_flagged,
+    describe_default,
     evaluate_folder,
     evaluate_samples,
+    grid_at,
     hits_by_obstacle,
+    pick_setting,
 )
 from core.io.images import write_npy
 
@@ -196,3 +199,119 @@ def test_network_detector_batches_crops_with_the_same_report():
     single = evaluate_samples(OneAtATime(LocalDetector(RedIsAnomaly().eval(), card)), samples)
     assert batched["auroc"] == single["auroc"] == pytest.approx(1.0)
     assert batched["f1_grid"] == single["f1_grid"]
+
+
+def test_pick_setting_takes_the_most_conservative_near_best_setting():
+    report = {
+        "f1_grid": {
+            "kernels": [7, 11],
+            "thresholds": [0.5, 0.85, 0.9, 0.95],
+            "f1": [[0.70, 0.873, 0.86, 0.80], [0.71, 0.865, 0.859, 0.83]],
+        }
+    }
+    # Best 0.873 at (7, 0.85); within 0.02: (7, 0.9) 0.86 and (11, 0.9) 0.859 -> highest θ, then K.
+    assert pick_setting(report, 0.02) == (11, 0.9)
+    assert pick_setting(report, 0.0) == (7, 0.85)  # no tolerance: the arg-max
+    assert pick_setting(report, 0.05) == (11, 0.95)
+
+
+def test_pick_setting_keeps_false_alarms_provably_under_the_target():
+    grid = {
+        "kernels": [7, 11],
+        "thresholds": [0.85, 0.9, 0.95],
+        "f1": [[0.90, 0.88, 0.80], [0.89, 0.86, 0.84]],
+        # Of 100 clean crops: 30, 20, 5 / 25, 8, 3 flagged. 95 % upper bounds: 5 -> 10.3 %,
+        # 8 -> 14.1 %, 3 -> 7.6 %; every other count is above 15 %.
+        "clean_flagged": [[0.30, 0.20, 0.05], [0.25, 0.08, 0.03]],
+    }
+    report = {"n": 200, "n_pos": 100, "f1_grid": grid}
+    # The best F1 (0.90) flags 30 %; shown under 12 %: (7, 0.95) 0.80 and (11, 0.95) 0.84.
+    assert pick_setting(report, 0.02, 0.12) == (11, 0.95)
+    # Under 15 % admits (11, 0.9) at 0.86; (11, 0.95) is within 0.02 of it and more cautious.
+    assert pick_setting(report, 0.02, 0.15) == (11, 0.95)
+    assert pick_setting(report, 0.0, 0.15) == (11, 0.9)
+    # No target: the most cautious within 0.02 of the arg-max, as before.
+    assert pick_setting(report, 0.02, None) == (7, 0.9)
+    # 10 clean crops cannot show 12 % (0 of 10 bounds at 26 %): the fewest alarms, best F1.
+    few = {"n": 110, "n_pos": 100, "f1_grid": {**grid, "clean_flagged": [[0.3, 0.1, 0.0]] * 2}}
+    assert pick_setting(few, 0.02, 0.12) == (11, 0.95)
+    # A report without clean crops: the whole grid counts.
+    none = {"n": 100, "n_pos": 100, "f1_grid": {**grid, "clean_flagged": [[None] * 3] * 2}}
+    assert pick_setting(none) == (7, 0.9)
+
+
+def test_pick_setting_across_corruptions_pools_their_clean_crops():
+    grid = {"kernels": [7, 11], "thresholds": [0.9, 0.95]}
+    # 100 clean crops each. Unchanged, (7, 0.9) flags 5 and (11, 0.9) 3; under a colour cast
+    # they flag 20 and 9. Pooled over 200: 25 (bound 17.0 %) and 12 (bound 9.6 %), while 9 of
+    # the cast's 100 alone would bound at 15.2 %.
+    clean = {
+        "n_clean": 100,
+        "f1_grid": {
+            **grid,
+            "f1": [[0.95, 0.80], [0.88, 0.82]],
+            "clean_flagged": [[0.05, 0.0], [0.03, 0.0]],
+        },
+    }
+    cast = {
+        "n_clean": 100,
+        "f1_grid": {
+            **grid,
+            "f1": [[0.85, 0.78], [0.86, 0.80]],
+            "clean_flagged": [[0.20, 0.05], [0.09, 0.03]],
+        },
+    }
+    assert pick_setting(clean) == (7, 0.9)
+    # Mean F1: (7, 0.9) 0.90 is out (25 of 200); (11, 0.9) 0.87 is in, and nothing else is
+    # within 0.02 of it.
+    assert pick_setting([clean, cast]) == (11, 0.9)
+    assert pick_setting([clean, cast], 0.07) == (11, 0.95)  # 0.81: within 0.07, more cautious
+    # No setting holds when a corruption floods the set: the lowest pooled bound wins.
+    flood = {
+        "n_clean": 100,
+        "f1_grid": {**grid, "f1": [[0.5] * 2] * 2, "clean_flagged": [[0.9, 0.6], [0.7, 0.4]]},
+    }
+    assert pick_setting([clean, cast, flood]) == (11, 0.95)
+
+
+def test_pick_setting_refuses_reports_over_different_grids():
+    one = {"n_clean": 10, "f1_grid": {"kernels": [7], "thresholds": [0.9], "f1": [[0.5]]}}
+    other = {"n_clean": 10, "f1_grid": {"kernels": [11], "thresholds": [0.9], "f1": [[0.5]]}}
+    with pytest.raises(ValueError, match="grids differ"):
+        pick_setting([one, other])
+    with pytest.raises(ValueError, match="at least one"):
+        pick_setting([])
+
+
+def test_describe_default_says_which_rule_chose_the_setting():
+    assert describe_default(None) == "the best F1 on the validation set"
+    assert "12% of the clean validation crops" in describe_default(
+        {"pick": {"rule": "bounded", "flag_target": 0.12}}
+    )
+    robust = {
+        "rule": "robust",
+        "flag_target": 0.12,
+        "corruptions": ["greyscale", "rain"],
+        "at_pick": {
+            "none": {"f1": 0.8, "clean_flagged": 0.05},
+            "greyscale": {"f1": 0.7, "clean_flagged": 0.09},
+            "rain": {"f1": 0.7, "clean_flagged": None},
+        },
+    }
+    text = describe_default({"density_kernel": 11, "threshold": 0.95, "pick": robust})
+    assert "under 2 corruptions" in text and "most flagged: 9%, under greyscale" in text
+
+
+def test_grid_at_reads_one_setting_of_the_grid():
+    report = {
+        "f1_grid": {
+            "kernels": [7, 11],
+            "thresholds": [0.9, 0.95],
+            "f1": [[0.5, 0.6], [0.7, 0.8]],
+            "clean_flagged": [[0.3, None], [0.1, 0.0]],
+        }
+    }
+    assert grid_at(report, 11, 0.9) == {"f1": 0.7, "clean_flagged": 0.1}
+    assert grid_at(report, 7, 0.95) == {"f1": 0.6, "clean_flagged": None}
+    with pytest.raises(ValueError):
+        grid_at(report, 15, 0.9)

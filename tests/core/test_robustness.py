@@ -6,7 +6,7 @@ import pytest
 from scipy import ndimage
 
 from core.data.folder import Sample, write_sample
-from core.evaluate import evaluate_folder
+from core.evaluate import evaluate_folder, pick_setting
 from core.io.images import ImageError, write_png
 from core.robustness import (
     CORRUPTION_NAMES,
@@ -15,6 +15,7 @@ from core.robustness import (
     corruption_rng,
     format_table,
     railmask_report,
+    robust_setting,
     robustness_report,
     select_corruptions,
     spread_indices,
@@ -390,6 +391,9 @@ def test_report_schema_and_ranges(crops):
             assert value is None or 0.0 <= value <= 1.0, (name, key, value)
         assert (entry["n"], entry["n_pos"], entry["n_clean"]) == (5, 2, 3)
         assert entry["clean_flagged"] in (0.0, 1 / 3, 2 / 3, 1.0)
+        grid = entry["f1_grid"]  # the requested grid, for choosing a setting across corruptions
+        assert (grid["kernels"], grid["thresholds"]) == ([3, 5], [0.25, 0.75])
+        assert np.shape(grid["f1"]) == np.shape(grid["clean_flagged"]) == (2, 2)
     assert detector.calls == 5 * len(CORRUPTIONS)  # each image scored once per corruption
     table = format_table(report).splitlines()
     assert len(table) == 1 + len(CORRUPTIONS) and table[1].startswith("none ")
@@ -495,3 +499,50 @@ def test_railmask_report_needs_masks(tmp_path):
     write_png(tmp_path / "a.png", np.zeros((32, 32, 3), np.uint8))
     with pytest.raises(ImageError, match="rail mask"):
         railmask_report(tmp_path, probability=brightness, corruptions=["none"])
+
+
+# -- the setting that holds under the battery -----------------------------------------------------
+
+DULL_RED, DULL_MAUVE = (170, 90, 90), (150, 100, 150)  # saturation 0.31 and 0.20
+
+
+@pytest.fixture(scope="module")
+def dull_crops(tmp_path_factory):
+    """Like `crops` with duller colours: a mauve patch on c0's rail, dull red obstacles."""
+    root = tmp_path_factory.mktemp("dull")
+    rail = np.zeros((SIZE, SIZE), np.uint8)
+    rail[:, 12:36] = 1
+    for i in range(3):
+        image = np.full((SIZE, SIZE, 3), GREY, np.uint8)
+        if i == 0:
+            image[20:26, 20:26] = DULL_MAUVE
+        write_sample(root, Sample(f"c{i}", image, rail, None, False, None))
+    for i in range(2):
+        image = np.full((SIZE, SIZE, 3), GREY, np.uint8)
+        obstacle = np.zeros((SIZE, SIZE), np.uint8)
+        obstacle[10 + 20 * i : 18 + 20 * i, 16:26] = 1
+        image[obstacle == 1] = DULL_RED
+        write_sample(root, Sample(f"f{i}", image, rail, obstacle, True, None))
+    return root
+
+
+def test_robust_setting_holds_where_the_unchanged_set_alone_would_not(dull_crops):
+    grid = {"kernels": (3,), "thresholds": (0.15, 0.3, 0.5)}
+    unchanged = evaluate_folder(SaturationScores(), dull_crops, **grid)
+    # Unchanged: θ = 0.15 flags the mauve patch (0.20), θ = 0.5 misses the red (0.31): 0.3.
+    assert pick_setting(unchanged) == (3, 0.3)
+    # Saturation x 1.8 lifts the patch to 0.35 (flagged at 0.3) and the red to 0.56: only
+    # θ = 0.5 stays quiet under both, so it is the setting that holds.
+    kernel, theta, record = robust_setting(
+        SaturationScores(), dull_crops, unchanged, corruptions=["none", "saturation_up"], **grid
+    )
+    assert (kernel, theta) == (3, 0.5)
+    assert record["corruptions"] == ["saturation_up"]  # "none" is the unchanged report
+    assert (record["images_unchanged"], record["images_corrupted"]) == (5, 5)
+    assert record["at_pick"] == {
+        "none": {"f1": 0.0, "clean_flagged": 0.0},
+        "saturation_up": {"f1": 1.0, "clean_flagged": 0.0},
+    }
+    # Only "none": nothing is corrupted and the rule is the unchanged set's.
+    alone = robust_setting(SaturationScores(), dull_crops, unchanged, corruptions=["none"], **grid)
+    assert alone[:2] == (3, 0.3) and alone[2]["images_corrupted"] == 0

@@ -96,7 +96,9 @@ def _without(config: dict, *paths: str) -> dict:
         (
             "local_rf21",
             [f"local_rf{k}" for k in (13, 29, 35, 51)],
-            ("recipe.name", "recipe.description", "model.name"),
+            # [eval] chooses only the card's default (K, θ), not what the network learns:
+            # local_rf21's is chosen under the battery (twentieth session), the others' not yet.
+            ("recipe.name", "recipe.description", "model.name", "eval"),
         ),
         (
             "patchdiff_gan_hist",

@@ -76,6 +76,40 @@ def test_train_patchclass_writes_weights_card_and_run(tmp_path, no_generation, c
     assert '"train_time_s"' in capsys.readouterr().out
 
 
+def test_validate_only_rewrites_the_card_and_leaves_the_weights(
+    tmp_path, no_generation, monkeypatch, capsys
+):
+    out = tmp_path / "tiny.safetensors"
+    recipe = ["train", "weights_recipes/local_rf21.toml", *TINY]
+    options = ["--out", str(out), "--quiet"]
+    assert main([*recipe, *options, "--run-dir", str(tmp_path / "run"), "--no-eval"]) == 0
+    trained = load_weights(out).card
+    weights_bytes = out.read_bytes()
+    seen = {}
+
+    def fake_validate(detector, recipe, run_dir, sink, report_name="val_report.json"):
+        seen.update(pick=recipe.eval.pick, run_dir=run_dir, model=detector.model.model_name)
+        return {"fishy_val": {"auroc": 0.5}}, {"density_kernel": 15, "threshold": 0.95}
+
+    monkeypatch.setattr("core.train.run.validate_detector", fake_validate)
+    run_dir = tmp_path / "validation"
+    args = [*recipe, "eval.pick=bounded", *options, "--validate-only", "--run-dir", str(run_dir)]
+    assert main(args) == 0
+    assert seen == {"pick": "bounded", "run_dir": run_dir, "model": "patchclass_k21"}
+    card = load_weights(out).card
+    assert out.read_bytes() == weights_bytes and card["sha256"] == trained["sha256"]
+    assert card["localise"] == {"density_kernel": 15, "threshold": 0.95}
+    assert card["metrics"] == {"fishy_val": {"auroc": 0.5}}
+    assert card["resolved_config"]["eval"]["pick"] == "bounded"
+    assert card["overrides"] == [*TINY, "eval.pick=bounded"]
+    assert card["train_time_s"] == trained["train_time_s"] and "revalidated" in card
+    assert '"density_kernel": 15' in capsys.readouterr().out
+    # A recipe that differs beyond [eval] describes other weights: refused, card untouched.
+    assert main([*recipe, "train.steps=5", *options, "--validate-only"]) == 2
+    assert "beyond [eval]" in capsys.readouterr().err
+    assert load_weights(out).card == card
+
+
 def test_train_railmask_reports_iou(tmp_path, no_generation):
     out = tmp_path / "mask.safetensors"
     args = ["train", "weights_recipes/railmask.toml", "train.steps=2", "train.batch_size=2"]

@@ -1,0 +1,58 @@
+from core.config import LocalEvalConfig
+from core.train.run import _pick_default
+
+GRID = {
+    "kernels": [7, 11],
+    "thresholds": [0.9, 0.95],
+    "f1": [[0.90, 0.80], [0.89, 0.84]],
+    # Of 100 clean crops: 30 and 5 / 25 and 3 flagged (bounds 10.3 % for 5, 7.6 % for 3).
+    "clean_flagged": [[0.30, 0.05], [0.25, 0.03]],
+}
+REPORT = {"n": 200, "n_pos": 100, "k_best": 7, "theta_best": 0.9, "f1_grid": GRID}
+
+
+def events():
+    seen = []
+    return seen, seen.append
+
+
+def test_best_is_the_validation_arg_max():
+    seen, sink = events()
+    assert _pick_default(None, REPORT, None, LocalEvalConfig(), sink) == {
+        "density_kernel": 7,
+        "threshold": 0.9,
+    }
+
+
+def test_bounded_keeps_the_false_alarms_shown_under_the_target():
+    seen, sink = events()
+    localise = _pick_default(None, REPORT, None, LocalEvalConfig(pick="bounded"), sink)
+    assert (localise["density_kernel"], localise["threshold"]) == (11, 0.95)
+    assert localise["pick"] == {
+        "rule": "bounded",
+        "flag_target": 0.12,
+        "f1": 0.84,
+        "clean_flagged": 0.03,
+    }
+
+
+def test_robust_hands_the_recipes_battery_to_robust_setting(monkeypatch, tmp_path):
+    calls = {}
+
+    def fake(detector, set_dir, unchanged, **kwargs):
+        calls.update(detector=detector, set_dir=set_dir, unchanged=unchanged, **kwargs)
+        return 15, 0.95, {"rule": "robust"}
+
+    monkeypatch.setattr("core.robustness.robust_setting", fake)
+    choice = LocalEvalConfig(
+        kernels=(7, 11), thresholds=(0.9, 0.95), pick="robust", pick_corruptions=("greyscale",)
+    )
+    seen, sink = events()
+    localise = _pick_default("det", REPORT, tmp_path, choice, sink)
+    assert localise == {"density_kernel": 15, "threshold": 0.95, "pick": {"rule": "robust"}}
+    assert calls["detector"] == "det" and calls["set_dir"] == tmp_path
+    assert calls["unchanged"] is REPORT and calls["corruptions"] == ("greyscale",)
+    assert calls["limit"] is None  # pick_limit = 0: the whole set
+    assert (calls["kernels"], calls["thresholds"]) == ((7, 11), (0.9, 0.95))
+    calls["progress"](3, 10)
+    assert seen[-1] == {"phase": "eval", "done": 3, "total": 10}
