@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from core.evaluate import grid_at, pick_setting
+from core.evaluate import CLEAN_FLAG_TARGET, grid_at, pick_setting
 from core.io.weights import DEFAULT_DETECTOR
 
 Progress = Callable[[dict[str, Any]], None]
@@ -791,7 +791,17 @@ def adapt(
         summary["after"] = holdout_metrics(detector, holdout_dir, recipe.eval, default)
         after = summary["after"]
         # (K, θ) chosen on the held-out frames of the line (`pick_setting`).
-        localise = {"density_kernel": after["k_pick"], "threshold": after["theta_pick"]}
+        localise = {
+            "density_kernel": after["k_pick"],
+            "threshold": after["theta_pick"],
+            "pick": {
+                "rule": "bounded",
+                "set": "the line's held-out frames",
+                "flag_target": CLEAN_FLAG_TARGET,
+                "f1": after["f1_pick"],
+                "clean_flagged": after["clean_flagged_pick"],
+            },
+        }
         return {"line_holdout": after}, localise
 
     recipe_path = out.with_suffix(".toml")

@@ -539,7 +539,7 @@ class PatchSamplingConfig:
             raise ValueError("sampling.pasted_size must satisfy 0 < min <= max <= 1")
 
 
-DEFAULT_PICKS = ("best", "bounded", "robust")
+PICK_RULES = ("best", "bounded", "robust")
 
 
 @dataclass(frozen=True, slots=True)
@@ -552,8 +552,8 @@ class LocalEvalConfig:
         pick: how the card's default (K_d, θ) is chosen on the validation set:
             "best", the F1 arg-max; "bounded", `core.evaluate.pick_setting` (the setting shown
             to flag at most 12 % of clean crops, then the most cautious within 0.02 F1);
-            "robust", the same rule under every corruption of `pick_corruptions` applied to the
-            validation set as well (`core.robustness.robust_setting`).
+            "robust", the same rule with the validation set's corrupted copies pooled in (each
+            corruption of `pick_corruptions`, `core.robustness.robust_setting`).
         pick_corruptions: battery corruptions for "robust" (names from `core.robustness`;
             empty = the whole battery; the unchanged set always counts).
         pick_limit: validation images the corrupted runs use (spread over the set; 0 = all).
@@ -566,8 +566,8 @@ class LocalEvalConfig:
     pick_limit: int = 0
 
     def __post_init__(self) -> None:
-        if self.pick not in DEFAULT_PICKS:
-            raise ValueError(f"eval.pick must be one of {DEFAULT_PICKS}, got {self.pick!r}")
+        if self.pick not in PICK_RULES:
+            raise ValueError(f"eval.pick must be one of {PICK_RULES}, got {self.pick!r}")
         if self.pick_corruptions:
             from core.robustness import select_corruptions  # raises on an unknown name
 

@@ -416,15 +416,23 @@ def grid_at(report: dict[str, Any], kernel: int, theta: float) -> dict[str, floa
     return {"f1": float(grid["f1"][i][j]), "clean_flagged": None if flagged is None else flagged}
 
 
-def describe_default(localise: dict[str, Any] | None) -> str:
-    """How a card's default (K_d, θ) was chosen, in words (its ``localise.pick`` record)."""
-    pick = (localise or {}).get("pick") or {}
+def describe_default(card: dict[str, Any]) -> str:
+    """How a card's default (K_d, θ) was chosen, in words (from its ``localise.pick`` record).
+
+    Cards without the record chose the validation F1 arg-max, except adapted ones (``adapt`` in
+    the card), which have chosen like ``bounded`` on the line's held-out frames since the
+    nineteenth session.
+    """
+    pick = (card.get("localise") or {}).get("pick") or {}
+    if not pick and card.get("adapt"):
+        pick = {"rule": "bounded", "set": "the line's held-out frames"}
     rule = pick.get("rule")
     if rule == "bounded":
+        where = pick.get("set", "the validation set")
         return (
-            f"the most cautious setting within {SETTING_TOLERANCE} of the best validation F1 of "
+            f"the most cautious setting within {SETTING_TOLERANCE} of the best F1 on {where}, of "
             f"those shown to flag at most {pick.get('flag_target', CLEAN_FLAG_TARGET):.0%} of "
-            "the clean validation crops"
+            "its clean crops"
         )
     if rule == "robust":
         at_pick = (pick.get("at_pick") or {}).items()

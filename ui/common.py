@@ -95,7 +95,7 @@ def weights_card(name: str) -> None:
         "receptive field K_p": f"{k_p} px" if k_p else "n/a",
         "default K / theta": f"{localise.get('density_kernel', '?')} / "
         f"{localise.get('threshold', '?')}",
-        "default chosen as": describe_default(localise),
+        "default chosen as": describe_default(card),
         "parameters": f"{card.get('num_params', '?'):,}"
         if isinstance(card.get("num_params"), int)
         else "?",

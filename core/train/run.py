@@ -550,6 +550,7 @@ def _pick_default(detector, report: dict, set_dir: Path, choice, sink) -> dict[s
         kernel, threshold = pick_setting(report)
         record = {
             "rule": "bounded",
+            "set": "the validation set",
             "flag_target": CLEAN_FLAG_TARGET,
             **grid_at(report, kernel, threshold),
         }

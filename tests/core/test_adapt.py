@@ -186,6 +186,9 @@ def test_adapt_end_to_end_writes_weights_card_recipe_and_table(tmp_path, monkeyp
     assert card["adapt"]["before"]["n"] == card["adapt"]["after"]["n"] > 0
     picked = (result.after["k_pick"], result.after["theta_pick"])
     assert (card["localise"]["density_kernel"], card["localise"]["threshold"]) == picked
+    assert card["localise"]["pick"]["rule"] == "bounded"  # on the line's held-out frames
+    assert card["localise"]["pick"]["f1"] == result.after["f1_pick"]
+    assert card["resolved_config"]["eval"]["pick"] == "bounded"
     assert card["metrics"]["line_holdout"] == result.after
     assert card["resolved_config"]["train"]["init_weights"].endswith("local_rf21.safetensors")
     # The recipe beside the weights parses to the recipe on the card.

@@ -284,10 +284,13 @@ def test_pick_setting_refuses_reports_over_different_grids():
 
 
 def test_describe_default_says_which_rule_chose_the_setting():
-    assert describe_default(None) == "the best F1 on the validation set"
-    assert "12% of the clean validation crops" in describe_default(
-        {"pick": {"rule": "bounded", "flag_target": 0.12}}
+    assert describe_default({}) == "the best F1 on the validation set"
+    bounded = {"rule": "bounded", "set": "the validation set", "flag_target": 0.12}
+    assert "best F1 on the validation set, of those shown to flag at most 12%" in describe_default(
+        {"localise": {"pick": bounded}}
     )
+    # An adapted card from before the record existed: its line's held-out frames chose.
+    assert "the line's held-out frames" in describe_default({"adapt": {"base": "local_rf21"}})
     robust = {
         "rule": "robust",
         "flag_target": 0.12,
@@ -298,7 +301,7 @@ def test_describe_default_says_which_rule_chose_the_setting():
             "rain": {"f1": 0.7, "clean_flagged": None},
         },
     }
-    text = describe_default({"density_kernel": 11, "threshold": 0.95, "pick": robust})
+    text = describe_default({"localise": {"density_kernel": 11, "threshold": 0.95, "pick": robust}})
     assert "under 2 corruptions" in text and "most flagged: 9%, under greyscale" in text
 
 

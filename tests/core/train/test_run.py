@@ -30,6 +30,7 @@ def test_bounded_keeps_the_false_alarms_shown_under_the_target():
     assert (localise["density_kernel"], localise["threshold"]) == (11, 0.95)
     assert localise["pick"] == {
         "rule": "bounded",
+        "set": "the validation set",
         "flag_target": 0.12,
         "f1": 0.84,
         "clean_flagged": 0.03,
