@@ -354,24 +354,28 @@ class SaturationScores:
         return (x.max(axis=2) - x.min(axis=2)) / 255.0, None
 
 
-@pytest.fixture(scope="module")
-def crops(tmp_path_factory):
-    """3 grey clean crops (c0 with a magenta patch on the rail), 2 with a red obstacle."""
-    root = tmp_path_factory.mktemp("crops")
+def write_crops(root, patch_colour, obstacle_colour):
+    """3 grey clean crops (c0 with a coloured patch on the rail), 2 with a coloured obstacle."""
     rail = np.zeros((SIZE, SIZE), np.uint8)
     rail[:, 12:36] = 1
     for i in range(3):
         image = np.full((SIZE, SIZE, 3), GREY, np.uint8)
         if i == 0:
-            image[20:26, 20:26] = MAGENTA  # a false alarm at the default K_d = 3, θ = 0.5
+            image[20:26, 20:26] = patch_colour
         write_sample(root, Sample(f"c{i}", image, rail, None, False, None))
     for i in range(2):
         image = np.full((SIZE, SIZE, 3), GREY, np.uint8)
         obstacle = np.zeros((SIZE, SIZE), np.uint8)
         obstacle[10 + 20 * i : 18 + 20 * i, 16:26] = 1
-        image[obstacle == 1] = RED
+        image[obstacle == 1] = obstacle_colour
         write_sample(root, Sample(f"f{i}", image, rail, obstacle, True, None))
     return root
+
+
+@pytest.fixture(scope="module")
+def crops(tmp_path_factory):
+    """The magenta patch is a false alarm at the default K_d = 3, θ = 0.5; the obstacles are red."""
+    return write_crops(tmp_path_factory.mktemp("crops"), MAGENTA, RED)
 
 
 RAIL_PIXELS = 3 * SIZE * 24  # rail pixels of the three clean crops
@@ -509,21 +513,7 @@ DULL_RED, DULL_MAUVE = (170, 90, 90), (150, 100, 150)  # saturation 0.31 and 0.2
 @pytest.fixture(scope="module")
 def dull_crops(tmp_path_factory):
     """Like `crops` with duller colours: a mauve patch on c0's rail, dull red obstacles."""
-    root = tmp_path_factory.mktemp("dull")
-    rail = np.zeros((SIZE, SIZE), np.uint8)
-    rail[:, 12:36] = 1
-    for i in range(3):
-        image = np.full((SIZE, SIZE, 3), GREY, np.uint8)
-        if i == 0:
-            image[20:26, 20:26] = DULL_MAUVE
-        write_sample(root, Sample(f"c{i}", image, rail, None, False, None))
-    for i in range(2):
-        image = np.full((SIZE, SIZE, 3), GREY, np.uint8)
-        obstacle = np.zeros((SIZE, SIZE), np.uint8)
-        obstacle[10 + 20 * i : 18 + 20 * i, 16:26] = 1
-        image[obstacle == 1] = DULL_RED
-        write_sample(root, Sample(f"f{i}", image, rail, obstacle, True, None))
-    return root
+    return write_crops(tmp_path_factory.mktemp("dull"), DULL_MAUVE, DULL_RED)
 
 
 def test_robust_setting_holds_where_the_unchanged_set_alone_would_not(dull_crops):
