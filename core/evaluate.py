@@ -412,8 +412,7 @@ def grid_at(report: dict[str, Any], kernel: int, theta: float) -> dict[str, floa
     grid = report["f1_grid"]
     i, j = list(grid["kernels"]).index(kernel), list(grid["thresholds"]).index(theta)
     rates = grid.get("clean_flagged")
-    flagged = None if rates is None else rates[i][j]
-    return {"f1": float(grid["f1"][i][j]), "clean_flagged": None if flagged is None else flagged}
+    return {"f1": float(grid["f1"][i][j]), "clean_flagged": None if rates is None else rates[i][j]}
 
 
 def describe_default(card: dict[str, Any]) -> str:

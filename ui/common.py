@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 import streamlit as st
 
-from core.evaluate import describe_default
 from ui import cache, state
 from ui.cache import SAMPLES, Picture
 
@@ -83,6 +82,8 @@ def _metric_text(value: Any) -> str:
 
 def weights_card(name: str) -> None:
     """Show what weights `name` are, what they score and how they were trained."""
+    from core.evaluate import describe_default
+
     try:
         card = cache.weight_card(name)
     except (FileNotFoundError, ValueError) as err:

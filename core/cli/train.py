@@ -62,10 +62,11 @@ def run(args: argparse.Namespace) -> int:
 
     recipe = load_recipe(args.recipe, args.overrides)
     name = recipe.recipe.name
+    out = args.out or REPO_ROOT / "weights_recipes" / f"{name}.safetensors"
     if args.validate_only:
         card = revalidate(
             recipe,
-            args.out or REPO_ROOT / "weights_recipes" / f"{name}.safetensors",
+            out,
             run_dir=args.run_dir or REPO_ROOT / "runs" / f"{name}_validation",
             sink=ProgressSink(args.progress, args.quiet),
             recipe_reference=recipe_reference(args.recipe),
@@ -75,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     card = train_recipe(
         recipe,
-        args.out or REPO_ROOT / "weights_recipes" / f"{name}.safetensors",
+        out,
         run_dir=args.run_dir or REPO_ROOT / "runs" / name,
         sink=ProgressSink(args.progress, args.quiet),
         options=TrainOptions(
