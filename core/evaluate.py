@@ -391,6 +391,29 @@ def clean_flagged(report: dict[str, Any]) -> float | None:
     return sum(clean) / len(clean) if clean else None
 
 
+def card_grid(card: dict[str, Any] | None) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """The (K_d, θ) grid a card's default was chosen on: its recipe's ``[eval]`` grid.
+
+    A report on that grid keeps the default inside its ``f1_grid`` (local_rf21's θ = 0.97 lies
+    beyond the paper's 0.95), and its F1_best is taken over the same settings as the card's.
+    A card without one (an untrained model, scores from elsewhere) gets the paper's grid,
+    ``DENSITY_KERNELS`` x ``THRESHOLDS``.
+
+    Raises:
+        ValueError: a K_d or θ in the card's grid that no detector could use.
+    """
+    config = (card or {}).get("resolved_config")
+    evaluation = config.get("eval") if isinstance(config, dict) else None
+    if not isinstance(evaluation, dict):
+        return DENSITY_KERNELS, THRESHOLDS
+    kernels = evaluation.get("kernels") or DENSITY_KERNELS
+    thresholds = evaluation.get("thresholds") or THRESHOLDS
+    return (
+        tuple(check_kernel(k) for k in kernels),
+        tuple(check_threshold(float(t)) for t in thresholds),
+    )
+
+
 def best_setting(report: dict[str, Any]) -> tuple[int, float]:
     """(K_d, θ) maximising F1 in a report (ties: smallest K_d, then smallest θ)."""
     return int(report["k_best"]), float(report["theta_best"])

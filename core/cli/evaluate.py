@@ -23,8 +23,6 @@ def _floats(text: str) -> tuple[float, ...]:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from core.detect.localise import DENSITY_KERNELS, THRESHOLDS
-
     parser = subparsers.add_parser(
         "evaluate", help="AUROC / F1 on a folder-format set", description=__doc__.splitlines()[0]
     )
@@ -38,14 +36,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--kernels",
         type=_ints,
-        default=DENSITY_KERNELS,
-        help="K_d grid, comma separated (default 7,11,15,21,29,35,51)",
+        default=None,
+        help="K_d grid, comma separated (default: the card's [eval] grid, else 7,11,...,51)",
     )
     parser.add_argument(
         "--thresholds",
         type=_floats,
-        default=THRESHOLDS,
-        help="θ grid, comma separated (default 0.05..0.95 step 0.05)",
+        default=None,
+        help="θ grid, comma separated (default: the card's [eval] grid, else 0.05..0.95 step 0.05)",
     )
     parser.add_argument(
         "--gt",
@@ -94,7 +92,7 @@ def summary(report: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from core.evaluate import PrecomputedScores, evaluate_folder
+    from core.evaluate import PrecomputedScores, card_grid, evaluate_folder
     from core.io.images import write_text
 
     if (args.k is None) != (args.theta is None):
@@ -117,11 +115,12 @@ def run(args: argparse.Namespace) -> int:
 
         detector = detector_from_args(args)
     default = None if args.k is None else (args.k, args.theta)
+    kernels, thresholds = card_grid(getattr(detector, "card", None))
     report = evaluate_folder(
         detector,
         args.data,
-        kernels=args.kernels,
-        thresholds=args.thresholds,
+        kernels=args.kernels or kernels,
+        thresholds=args.thresholds or thresholds,
         default=default,
         gt=args.gt,
         progress=_progress_writer(args.progress),

@@ -104,14 +104,19 @@ def run(args: argparse.Namespace) -> int:
         )
     else:
         from core.cli.score import detector_from_args
+        from core.evaluate import card_grid
 
         detector = detector_from_args(args)
         print(f"weights {detector.name}  data {args.data}  seed {args.seed}")
         print(table_header("local"), flush=True)
+        # The card's own grid, so that every entry's f1_grid holds the card's default.
+        kernels, thresholds = card_grid(getattr(detector, "card", None))
         report = robustness_report(
             detector,
             args.data,
             corruptions=args.corruptions,
+            kernels=kernels,
+            thresholds=thresholds,
             limit=args.limit,
             seed=args.seed,
             on_result=print_row,

@@ -8,6 +8,7 @@ from core.evaluate import (
     REQUIRED_KEYS,
     PrecomputedScores,
     best_setting,
+    card_grid,
     clean_flagged,
     describe_default,
     evaluate_folder,
@@ -318,3 +319,21 @@ def test_grid_at_reads_one_setting_of_the_grid():
     assert grid_at(report, 7, 0.95) == {"f1": 0.6, "clean_flagged": None}
     with pytest.raises(ValueError):
         grid_at(report, 15, 0.9)
+
+
+def test_card_grid_is_the_recipes_eval_grid_else_the_papers():
+    from core.detect.localise import DENSITY_KERNELS, THRESHOLDS
+
+    card = {"resolved_config": {"eval": {"kernels": [7, 11], "thresholds": [0.5, 0.97]}}}
+    assert card_grid(card) == ((7, 11), (0.5, 0.97))
+    papers = (DENSITY_KERNELS, THRESHOLDS)
+    assert card_grid(None) == papers  # an untrained model, scores from elsewhere
+    assert card_grid({"model": "patchclass_k21"}) == papers
+    assert card_grid({"resolved_config": {"recipe": {}}}) == papers  # a recipe without [eval]
+    assert card_grid({"resolved_config": {"eval": {"thresholds": [0.9]}}}) == (
+        DENSITY_KERNELS,
+        (0.9,),
+    )
+    for bad in ({"kernels": [8]}, {"thresholds": [1.0]}):
+        with pytest.raises(ValueError):
+            card_grid({"resolved_config": {"eval": bad}})

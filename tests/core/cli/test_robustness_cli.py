@@ -65,6 +65,19 @@ def test_local_weights_report(weights, data_dir, tmp_path, capsys):
     assert rows == RUN
 
 
+def test_each_entry_is_on_the_cards_own_grid(data_dir, tmp_path, fine_grid_weights):
+    # So that every entry's f1_grid holds the card's default, even beyond the paper's θ = 0.95.
+    out = tmp_path / "rb.json"
+    weights = str(fine_grid_weights)
+    args = ["robustness", "--weights", weights, "--data", str(data_dir), "--json", str(out)]
+    assert main(args + ["--corruptions", "none,greyscale", "--limit", "2"]) == 0
+    for entry in json.loads(out.read_text())["corruptions"].values():
+        grid = entry["f1_grid"]
+        assert (grid["kernels"], grid["thresholds"]) == ([7, 11], [0.5, 0.97])
+        i, j = grid["kernels"].index(7), grid["thresholds"].index(0.97)
+        assert grid["f1"][i][j] == pytest.approx(entry["f1_default"])
+
+
 def test_railmask_report(tmp_path, capsys):
     frames = tmp_path / "frames"
     mask = np.zeros((64, 96), np.uint8)

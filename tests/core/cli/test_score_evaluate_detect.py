@@ -101,6 +101,17 @@ def test_evaluate_writes_the_report(tmp_path, weights, data_dir):
     assert lines[-1] == {"done": 6, "total": 6}
 
 
+def test_evaluate_reports_on_the_cards_own_grid(tmp_path, data_dir, fine_grid_weights):
+    # The report's grid is the card's, so it holds the default; --thresholds still overrides it.
+    base = ["evaluate", "--weights", str(fine_grid_weights), "--data", str(data_dir)]
+    assert main(base + ["--json", str(tmp_path / "a.json")]) == 0
+    grid = json.loads((tmp_path / "a.json").read_text())["f1_grid"]
+    assert (grid["kernels"], grid["thresholds"]) == ([7, 11], [0.5, 0.97])
+    assert main(base + ["--thresholds", "0.3,0.6", "--json", str(tmp_path / "b.json")]) == 0
+    grid = json.loads((tmp_path / "b.json").read_text())["f1_grid"]
+    assert (grid["kernels"], grid["thresholds"]) == ([7, 11], [0.3, 0.6])
+
+
 def test_evaluate_from_scores_equals_evaluate_from_weights(tmp_path, weights, data_dir, scores_dir):
     direct, stored = tmp_path / "direct.json", tmp_path / "stored.json"
     base = ["evaluate", "--weights", str(weights), "--data", str(data_dir)]
