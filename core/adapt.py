@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from core.evaluate import CLEAN_FLAG_TARGET, grid_at, pick_setting
+from core.evaluate import LINE_HOLDOUT_SET, bounded_record, grid_at, pick_setting
 from core.io.weights import DEFAULT_DETECTOR
 
 Progress = Callable[[dict[str, Any]], None]
@@ -794,13 +794,10 @@ def adapt(
         localise = {
             "density_kernel": after["k_pick"],
             "threshold": after["theta_pick"],
-            "pick": {
-                "rule": "bounded",
-                "set": "the line's held-out frames",
-                "flag_target": CLEAN_FLAG_TARGET,
-                "f1": after["f1_pick"],
-                "clean_flagged": after["clean_flagged_pick"],
-            },
+            "pick": bounded_record(
+                LINE_HOLDOUT_SET,
+                {"f1": after["f1_pick"], "clean_flagged": after["clean_flagged_pick"]},
+            ),
         }
         return {"line_holdout": after}, localise
 

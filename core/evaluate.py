@@ -438,6 +438,20 @@ def grid_at(report: dict[str, Any], kernel: int, theta: float) -> dict[str, floa
     return {"f1": float(grid["f1"][i][j]), "clean_flagged": None if rates is None else rates[i][j]}
 
 
+# The set an adapted detector's default is chosen on (`core.adapt`), as its card names it.
+LINE_HOLDOUT_SET = "the line's held-out frames"
+
+
+def bounded_record(where: str, at_pick: dict[str, float | None]) -> dict[str, Any]:
+    """A card's ``localise.pick`` for a default chosen by `pick_setting` on one set.
+
+    Args:
+        where: the set, in words (``"the validation set"``, `LINE_HOLDOUT_SET`).
+        at_pick: F1 and the share of clean crops flagged there at the chosen setting (`grid_at`).
+    """
+    return {"rule": "bounded", "set": where, "flag_target": CLEAN_FLAG_TARGET, **at_pick}
+
+
 def describe_default(card: dict[str, Any]) -> str:
     """How a card's default (K_d, θ) was chosen, in words (from its ``localise.pick`` record).
 
@@ -447,7 +461,7 @@ def describe_default(card: dict[str, Any]) -> str:
     """
     pick = (card.get("localise") or {}).get("pick") or {}
     if not pick and card.get("adapt"):
-        pick = {"rule": "bounded", "set": "the line's held-out frames"}
+        pick = {"rule": "bounded", "set": LINE_HOLDOUT_SET}
     rule = pick.get("rule")
     if rule == "bounded":
         where = pick.get("set", "the validation set")

@@ -541,19 +541,14 @@ def _pick_default(detector, report: dict, set_dir: Path, choice, sink) -> dict[s
     "best" is the validation F1 arg-max; "bounded" and "robust" add ``pick``, what the rule saw
     at the chosen setting (`core.evaluate.pick_setting`, `core.robustness.robust_setting`).
     """
-    from core.evaluate import CLEAN_FLAG_TARGET, best_setting, grid_at, pick_setting
+    from core.evaluate import best_setting, bounded_record, grid_at, pick_setting
 
     if choice.pick == "best":
         kernel, threshold = best_setting(report)
         return {"density_kernel": int(kernel), "threshold": float(threshold)}
     if choice.pick == "bounded":
         kernel, threshold = pick_setting(report)
-        record = {
-            "rule": "bounded",
-            "set": "the validation set",
-            "flag_target": CLEAN_FLAG_TARGET,
-            **grid_at(report, kernel, threshold),
-        }
+        record = bounded_record("the validation set", grid_at(report, kernel, threshold))
     else:
         from core.robustness import robust_setting
 
