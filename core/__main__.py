@@ -22,6 +22,7 @@ COMMANDS = (
     "probe",
     "robustness",
     "adapt",
+    "calibrate",
     "reproject",
     "reconstruct",
     "bench",

@@ -413,11 +413,18 @@ def robustness_report(
     thresholds: Sequence[float] = THRESHOLDS,
     progress: Progress | None = None,
     on_result: ResultHook | None = None,
+    calibration: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Evaluate a local detector on a folder-format set under each corruption.
 
     Each image is scored once per corruption; the evaluate report and the clean-crop figures
     come from the same anomaly maps (`evaluate_samples(on_scored=...)`).
+
+    With `calibration` crops (of another set), each corruption is first applied to them too and
+    the detector is calibrated to the corrupted crops (`core.calibrate.calibrate_detector`, the
+    clean crops as the reference): what a camera's unlabelled footage gives back under that
+    corruption. The calibration crops are corrupted with their own draws (`corruption_rng` on
+    ``NAME:calibration``), never the test images'.
 
     Args:
         detector: anything `core.evaluate.evaluate_samples` accepts (a `LocalDetector`, ...).
@@ -429,6 +436,9 @@ def robustness_report(
         thresholds: θ grid for f1_best.
         progress: progress(done, total) after each image, counted over all corruptions.
         on_result: on_result(name, entry) after each corruption (the CLI prints table rows).
+        calibration: (N, H, W, 3) uint8 clean crops to calibrate on per corruption, N <=
+            `core.calibrate.MAX_CROPS` (the caller chooses N; the CLI asks for at least
+            `core.calibrate.MIN_CROPS`); None: the detector as it is.
 
     Returns:
         ``{"weights", "data", "seed", "n", "k", "theta", "descriptions": {name: text},
@@ -458,8 +468,13 @@ def robustness_report(
         clean = _CleanRail()
         offset = step * len(indices)
         start = time.perf_counter()
+        scorer = (
+            detector
+            if calibration is None
+            else _calibrated(detector, calibration, corruption, seed)
+        )
         report = evaluate_samples(
-            detector,
+            scorer,
             _corrupted_samples(dataset, indices, corruption, seed),
             kernels=kernels,
             thresholds=thresholds,
@@ -502,8 +517,20 @@ def robustness_report(
         "k": k,
         "theta": theta,
         "descriptions": {c.name: c.description for c in chosen},
+        "calibration_crops": None if calibration is None else int(len(calibration)),
         "corruptions": results,
     }
+
+
+def _calibrated(detector: Any, crops: np.ndarray, corruption: Corruption, seed: int) -> Any:
+    """`detector` calibrated to `crops` under `corruption` (the clean crops as the reference)."""
+    from core.calibrate import calibrate_detector
+
+    name = f"{corruption.name}:calibration"
+    target = np.stack(
+        [corruption(crop, corruption_rng(seed, name, i)) for i, crop in enumerate(crops)]
+    )
+    return calibrate_detector(detector, target, crops, source=name, min_crops=1)
 
 
 def robust_setting(

@@ -29,5 +29,6 @@ st.subheader("3. Detections")
 detect.score_picture(weights, picture, edited.mask)
 detect.detection_results(weights, picture, edited.mask)
 
-st.subheader("4. Your own line")
+st.subheader("4. Your own camera and line")
+detect.calibrate_to_uploads(weights)
 train.adapt_to_uploads(weights)

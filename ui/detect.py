@@ -115,3 +115,48 @@ def detection_downloads(
         st.download_button(
             label, data, file_name=stem + suffix, mime=mime, on_click="ignore", width="stretch"
         )
+
+
+def calibrate_to_uploads(base: str) -> None:
+    """The Detect page's camera calibration: a few photos in, calibrated weights in the picker.
+
+    Seconds to a minute and no training (`core.calibrate.calibrate_photos`); the weights join the
+    user's weights under ``BASE_camera_STAMP``.
+    """
+    import time
+
+    from core.calibrate import calibrate_photos
+    from core.io.weights import user_weights_dir
+
+    title = "Calibrate the detector to your camera (a few frames or 16+ crops, no training)"
+    with st.expander(title):
+        st.caption(
+            "Upload obstacle-free photos from one camera: full frames (their rail masks are "
+            "proposed, each gives several crops along the track) or at least 16 crops. The crops "
+            "show how this camera's colour, exposure and sharpness differ from the embedded "
+            "world's, and the network's normalisation is moved to match, in about a minute. "
+            "Nothing is trained and no labels are needed."
+        )
+        photos = st.file_uploader(
+            "Photos from your camera",
+            type=["png", "jpg", "jpeg", "webp", "bmp", "tif", "tiff"],
+            accept_multiple_files=True,
+            key=state.CALIBRATE_UPLOADS,
+        )
+        if st.button(f"Calibrate {base}", disabled=not photos, key=state.CALIBRATE_START):
+            name = f"{Path(base).stem}_camera_{time.strftime('%Y%m%d-%H%M%S')}"
+            with st.spinner("Calibrating..."), common.user_errors("Could not calibrate"):
+                calibrate_photos(
+                    [(p.name, p.getvalue()) for p in photos],
+                    base,
+                    user_weights_dir() / f"{name}.safetensors",
+                )
+            st.session_state[state.CALIBRATED] = name
+            cache.forget_weight_lists()  # the picker lists the new weights from now on
+            st.rerun()
+        name = st.session_state.get(state.CALIBRATED)
+        if name:
+            st.success(f"Wrote {name}: it is in the weights picker.")
+            st.button(
+                f"Use {name}", key=state.CALIBRATE_USE, on_click=state.use_weights, args=(name,)
+            )

@@ -14,6 +14,7 @@ import json
 import time
 from pathlib import Path
 
+from core.calibrate import DEFAULT_CROPS, MAX_CROPS, MIN_CROPS
 from core.cli.score import add_weights_arguments, set_threads
 
 
@@ -46,6 +47,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the random corruptions")
     parser.add_argument(
+        "--calibrate",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="local weights: before each corruption, calibrate the detector to DIR's "
+        "obstacle-free crops under that corruption (`core calibrate`; DIR: another "
+        "folder-format set)",
+    )
+    parser.add_argument(
+        "--calibrate-crops",
+        type=int,
+        default=DEFAULT_CROPS,
+        help=f"crops of --calibrate DIR to use, spread evenly (default {DEFAULT_CROPS})",
+    )
+    parser.add_argument(
         "--list", action="store_true", help="print the corruptions and their parameters, then exit"
     )
     parser.set_defaults(func=run)
@@ -59,6 +75,22 @@ def _is_railmask(args: argparse.Namespace) -> bool:
     if args.untrained or args.weights in ERROR_DETECTORS:
         return False
     return str(load_card(args.weights).get("model", "")).startswith("railmask")
+
+
+def _calibration_crops(args: argparse.Namespace, is_railmask: bool):
+    """The clean crops of --calibrate DIR (the detector is calibrated to them per corruption)."""
+    from core.calibrate import footage_crops, read_footage
+
+    if is_railmask:
+        raise ValueError("--calibrate is for local detectors, not the rail-mask proposer")
+    if not MIN_CROPS <= args.calibrate_crops <= MAX_CROPS:
+        raise ValueError(
+            f"--calibrate-crops must be {MIN_CROPS}-{MAX_CROPS}, got {args.calibrate_crops}"
+        )
+    if args.calibrate.resolve() == args.data.resolve():
+        raise ValueError("--calibrate needs another set than --data (calibrate, then test)")
+    frames = read_footage(args.calibrate, limit=args.calibrate_crops)
+    return footage_crops(frames, args.calibrate_crops)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,6 +117,9 @@ def run(args: argparse.Namespace) -> int:
     select_corruptions(args.corruptions)  # fail on a bad name before loading anything
     spread_indices(1, args.limit)  # and on a bad --limit
     is_railmask = _is_railmask(args)
+    calibration = None
+    if args.calibrate is not None:
+        calibration = _calibration_crops(args, is_railmask)
 
     def print_row(name: str, entry: dict) -> None:
         print(table_row(name, entry), flush=True)
@@ -107,7 +142,10 @@ def run(args: argparse.Namespace) -> int:
         from core.evaluate import card_grid
 
         detector = detector_from_args(args)
-        print(f"weights {detector.name}  data {args.data}  seed {args.seed}")
+        calibrated = (
+            "" if calibration is None else f"  calibrated per corruption on {args.calibrate}"
+        )
+        print(f"weights {detector.name}  data {args.data}  seed {args.seed}{calibrated}")
         print(table_header("local"), flush=True)
         # The card's own grid, so that every entry's f1_grid holds the card's default.
         kernels, thresholds = card_grid(getattr(detector, "card", None))
@@ -120,9 +158,12 @@ def run(args: argparse.Namespace) -> int:
             limit=args.limit,
             seed=args.seed,
             on_result=print_row,
+            calibration=calibration,
         )
     seconds = time.perf_counter() - start
     report["seconds"] = round(seconds, 1)
+    if calibration is not None:
+        report["calibration_data"] = str(args.calibrate)
     setting = "" if is_railmask else f", default K_d={report['k']} θ={report['theta']:.2f}"
     runs = f"{report['n']} images x {len(report['corruptions'])} corruptions"
     print(f"{runs}{setting}; {seconds:.0f} s")

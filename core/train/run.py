@@ -218,13 +218,17 @@ def revalidate(
         raise ValueError(f"--validate-only works for {', '.join(REVALIDATED_KINDS)} recipes")
     card = load_card(weights_path)
     trained = parse_recipe(card["resolved_config"])
-    if dataclasses.replace(trained, eval=recipe.eval) != recipe:
+    threads = _threads_of(recipe)
+    # The thread count is how fast the validation runs, not what was trained: the card keeps the
+    # training run's, and `recipe` may give another one for this validation.
+    as_trained = _with_threads(recipe, _threads_of(trained))
+    if dataclasses.replace(trained, eval=recipe.eval) != as_trained:
         raise ValueError(
             f"{weights_path}: the recipe differs from the one these weights were trained with "
             f"beyond [eval] (their overrides: {card.get('overrides') or 'none'}); give the same "
             "overrides, or retrain"
         )
-    torch.set_num_threads((recipe.ensemble if kind == "ensemble" else recipe.train).threads)
+    torch.set_num_threads(threads)
     detector = detector_from_weights(weights_path)
     if kind == "ensemble":  # its validation set is the first member's (train_ensemble)
         first = load_recipe(member_recipe_path(recipe.ensemble.members[0]))
@@ -237,16 +241,38 @@ def revalidate(
         {
             "metrics": metrics,
             "localise": localise,
-            "resolved_config": to_dict(recipe),
-            "overrides": list(overrides),
+            "resolved_config": to_dict(as_trained),
+            "overrides": _training_overrides(card.get("overrides") or [], overrides),
             "recipe": recipe_reference or card.get("recipe", ""),
             "revalidated": datetime.now(UTC).isoformat(timespec="seconds"),
+            "revalidated_threads": threads,
         }
     )
     text = json.dumps(card, indent=2, ensure_ascii=False, allow_nan=False) + "\n"
     write_text(card_path(weights_path), text)
     sink({"phase": "done", "message": f"rewrote {card_path(weights_path)}"})
     return card
+
+
+def _threads_of(recipe) -> int:
+    return (recipe.ensemble if recipe.recipe.kind == "ensemble" else recipe.train).threads
+
+
+def _with_threads(recipe, threads: int):
+    import dataclasses
+
+    if recipe.recipe.kind == "ensemble":
+        return dataclasses.replace(
+            recipe, ensemble=dataclasses.replace(recipe.ensemble, threads=threads)
+        )
+    return dataclasses.replace(recipe, train=dataclasses.replace(recipe.train, threads=threads))
+
+
+def _training_overrides(trained: list[str], given: tuple[str, ...]) -> list[str]:
+    """The overrides a revalidated card records: the training run's thread count, not this one's."""
+    thread_keys = ("train.threads=", "ensemble.threads=")
+    kept = [item for item in given if not item.startswith(thread_keys)]
+    return kept + [item for item in trained if item.startswith(thread_keys)]
 
 
 def recipe_reference(path: Path) -> str:

@@ -94,6 +94,34 @@ def test_detect_scores_with_a_global_detector_picked_in_the_sidebar(app_env, mon
     assert "Anomaly map .npy" in labels
 
 
+def test_detect_page_calibrates_to_a_few_photos_and_offers_the_result(app_env, monkeypatch):
+    import os
+
+    world = np.random.default_rng(1).integers(40, 140, (3, 224, 224, 3), dtype=np.uint8)
+    monkeypatch.setattr("core.calibrate.world_reference_crops", lambda *a, **k: world)
+    photo = png_bytes(np.full((96, 160, 3), 60, np.uint8), "PNG")  # a darker camera
+    at = _app()
+    at.file_uploader(key="calibrate_uploads").upload("only.png", photo, "image/png")
+    at.run()
+    at.button(key="calibrate_start").click().run()
+    assert any("at least 16 crops of the footage" in e for e in _errors(at)), _errors(at)
+    at = _app()
+    for i in range(16):
+        at.file_uploader(key="calibrate_uploads").upload(f"p{i}.png", photo, "image/png")
+    at.run()
+    at.button(key="calibrate_start").click().run()
+    _assert_clean(at)
+    name = at.session_state["_calibrated_weights"]
+    assert name.startswith("local_rf21_camera_")
+    card = Path(os.environ["RAILSIGHT_USER_WEIGHTS"]) / f"{name}.json"
+    assert card.is_file() and '"target_crops": 16' in card.read_text()
+    at.button(key="calibrate_use").click().run()
+    assert at.session_state["weights"] == name
+    _assert_clean(at)
+    # Another visit: the sidebar's picker lists the calibrated weights.
+    assert name in _app().sidebar.selectbox(key="weights").options
+
+
 def test_theta_slider_changes_the_detections(app_env):
     at = _app()
     _assert_clean(at)

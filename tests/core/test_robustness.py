@@ -536,3 +536,26 @@ def test_robust_setting_holds_where_the_unchanged_set_alone_would_not(dull_crops
     # Only "none": nothing is corrupted and the rule is the unchanged set's.
     alone = robust_setting(SaturationScores(), dull_crops, unchanged, corruptions=["none"], **grid)
     assert alone[:2] == (3, 0.3) and alone[2]["images_corrupted"] == 0
+
+
+def test_a_calibrated_battery_changes_nothing_without_a_corruption(crops):
+    from core.data.folder import FolderDataset
+    from core.detect.pipeline import LocalDetector
+
+    detector = LocalDetector.untrained("patchclass_k13")
+    calibration = np.stack([sample.image for sample in FolderDataset(crops)])
+    run = dict(corruptions=["none", "exposure_down"], kernels=(3,), thresholds=(0.5,))
+    plain = robustness_report(detector, crops, **run)
+    calibrated = robustness_report(detector, crops, calibration=calibration, **run)
+    assert plain["calibration_crops"] is None and calibrated["calibration_crops"] == 5
+    # No corruption: the calibration crops are their own reference, the network is unchanged.
+    for key in ("auroc", "f1_best", "clean_rail_score"):
+        assert calibrated["corruptions"]["none"][key] == pytest.approx(
+            plain["corruptions"]["none"][key], abs=1e-4
+        )
+    # Half the exposure: the calibrated network sees the darker crops as it saw the clean ones.
+    darker, corrected = (r["corruptions"]["exposure_down"] for r in (plain, calibrated))
+    reference = plain["corruptions"]["none"]["clean_rail_score"]
+    assert abs(corrected["clean_rail_score"] - reference) < abs(
+        darker["clean_rail_score"] - reference
+    )

@@ -97,8 +97,8 @@ def _without(config: dict, *paths: str) -> dict:
             "local_rf21",
             [f"local_rf{k}" for k in (13, 29, 35, 51)],
             # [eval] chooses only the card's default (K, θ), not what the network learns:
-            # local_rf21's and local_rf13's are chosen under the battery (twentieth and
-            # twenty-first sessions), local_rf29/35/51's not yet.
+            # local_rf21's, local_rf13's and local_rf51's are chosen under the battery
+            # (twentieth to twenty-second sessions), local_rf29/35's not yet.
             ("recipe.name", "recipe.description", "model.name", "eval"),
         ),
         (

@@ -110,6 +110,34 @@ def test_validate_only_rewrites_the_card_and_leaves_the_weights(
     assert load_weights(out).card == card
 
 
+def test_validate_only_may_run_on_other_threads_and_keeps_the_trained_count(
+    tmp_path, no_generation, monkeypatch
+):
+    out = tmp_path / "tiny.safetensors"
+    recipe = ["train", "weights_recipes/local_rf21.toml", *TINY]
+    options = ["--out", str(out), "--quiet"]
+    trained_with = [*recipe, "train.threads=1", *options, "--run-dir", str(tmp_path / "run")]
+    assert main([*trained_with, "--no-eval"]) == 0
+    seen = {}
+
+    def fake_validate(detector, recipe, run_dir, sink, report_name="val_report.json"):
+        seen["threads"] = torch.get_num_threads()
+        return {"fishy_val": {"auroc": 0.5}}, {"density_kernel": 15, "threshold": 0.95}
+
+    monkeypatch.setattr("core.train.run.validate_detector", fake_validate)
+    try:
+        args = [*recipe, "train.threads=2", *options, "--validate-only"]
+        assert main([*args, "--run-dir", str(tmp_path / "validation")]) == 0
+        assert seen == {"threads": 2}
+    finally:
+        torch.set_num_threads(1)
+    card = load_weights(out).card
+    # The card still says how the weights were trained: with one thread.
+    assert card["resolved_config"]["train"]["threads"] == 1
+    assert card["overrides"] == [*TINY, "train.threads=1"]
+    assert card["revalidated_threads"] == 2
+
+
 def test_train_railmask_reports_iou(tmp_path, no_generation):
     out = tmp_path / "mask.safetensors"
     args = ["train", "weights_recipes/railmask.toml", "train.steps=2", "train.batch_size=2"]
