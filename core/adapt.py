@@ -201,7 +201,7 @@ def read_line_frames(
         FileNotFoundError: no frames, or frames without a mask and `propose` off.
         ImageError: an unreadable image or a mask of the wrong size (named).
     """
-    from core.io.images import ImageError, list_images, read_image, read_mask
+    from core.io.images import list_images, read_image, read_mask_file
 
     folder = Path(frames_dir)
     if not folder.is_dir():
@@ -224,10 +224,7 @@ def read_line_frames(
         image = read_image(path)
         mask_path = masks / f"{path.stem}_mask.png"
         if mask_path.is_file():
-            try:
-                mask = read_mask(mask_path, expected_shape=image.shape[:2])
-            except ImageError as err:
-                raise ImageError(f"{mask_path}: {err}") from err
+            mask = read_mask_file(mask_path, image.shape[:2])
             source = "given"
         else:
             from core.detect.railmask import propose_rail_mask

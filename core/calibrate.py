@@ -223,7 +223,7 @@ def read_footage(
         ImageError: an unreadable image or a mask of the wrong size (named).
     """
     from core.detect.tiling import TilingConfig
-    from core.io.images import ImageError, list_images, read_image, read_mask
+    from core.io.images import list_images, read_image, read_mask_file
     from core.robustness import spread_indices
 
     tiling = tiling or TilingConfig()
@@ -245,10 +245,7 @@ def read_footage(
             continue
         mask_path = masks / f"{path.stem}_mask.png"
         if mask_path.is_file():
-            try:
-                mask = read_mask(mask_path, expected_shape=image.shape[:2])
-            except ImageError as err:
-                raise ImageError(f"{mask_path}: {err}") from err
+            mask = read_mask_file(mask_path, image.shape[:2])
         elif propose:
             from core.detect.railmask import propose_rail_mask
 

@@ -24,6 +24,7 @@ from ui.cache import SAMPLES, Picture
 # of several hundred megapixels would stall every session of the server.
 MAX_UPLOAD_PIXELS = 40_000_000
 MAX_UPLOAD_PIXELS_TEXT = "40 megapixels (e.g. 8192 x 4880)"
+PHOTO_TYPES = ["png", "jpg", "jpeg", "webp", "bmp", "tif", "tiff"]  # batch uploads of photos
 
 
 # ---------------------------------------------------------------------------------------------

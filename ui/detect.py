@@ -139,7 +139,7 @@ def calibrate_to_uploads(base: str) -> None:
         )
         photos = st.file_uploader(
             "Photos from your camera",
-            type=["png", "jpg", "jpeg", "webp", "bmp", "tif", "tiff"],
+            type=common.PHOTO_TYPES,
             accept_multiple_files=True,
             key=state.CALIBRATE_UPLOADS,
         )

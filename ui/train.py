@@ -255,7 +255,7 @@ def adapt_to_uploads(base: str) -> None:
         )
         photos = st.file_uploader(
             "Photos of your line",
-            type=["png", "jpg", "jpeg", "webp", "bmp", "tif", "tiff"],
+            type=common.PHOTO_TYPES,
             accept_multiple_files=True,
             key=state.ADAPT_UPLOADS,
         )

@@ -112,6 +112,18 @@ def read_mask(
     return mask
 
 
+def read_mask_file(path: str | os.PathLike, expected_shape: tuple[int, int]) -> np.ndarray:
+    """`read_mask` of a file beside an image, with the file named in any error.
+
+    Raises:
+        ImageError: unreadable, or not of `expected_shape` (the message starts with the path).
+    """
+    try:
+        return read_mask(path, expected_shape=expected_shape)
+    except ImageError as err:
+        raise ImageError(f"{path}: {err}") from err
+
+
 def read_label(source: str | os.PathLike | bytes | io.BytesIO) -> np.ndarray:
     """Read a label map keeping its integer values (e.g. FishyRails 0/1/2, RailSem19 ids).
 

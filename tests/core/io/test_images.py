@@ -84,3 +84,13 @@ def test_atomic_writes_get_ordinary_permissions(tmp_path):
     finally:
         os.umask(mask)
     assert oct(path.stat().st_mode & 0o777) == oct(0o644)
+
+
+def test_read_mask_file_names_the_file_it_refuses(tmp_path):
+    from core.io.images import read_mask_file
+
+    path = tmp_path / "frame_mask.png"
+    write_png(path, np.ones((4, 6), np.uint8))
+    assert read_mask_file(path, (4, 6)).shape == (4, 6)
+    with pytest.raises(ImageError, match=r"frame_mask.png: mask is 6x4 but the image is 5x4"):
+        read_mask_file(path, (4, 5))
