@@ -214,11 +214,7 @@ def read_line_frames(
         raise FileNotFoundError(f"{folder}: no images (NAME.png, .jpg, ...) found")
     missing = [p.stem for p in paths if not (masks / f"{p.stem}_mask.png").is_file()]
     if missing and not propose:
-        shown = ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
-        raise FileNotFoundError(
-            f"{len(missing)} of {len(paths)} frames have no NAME_mask.png in {masks} ({shown}); "
-            "give the masks, or ask for proposed ones (--propose)"
-        )
+        raise FileNotFoundError(missing_masks_message(missing, len(paths), masks))
     frames = []
     for i, path in enumerate(paths):
         image = read_image(path)
@@ -235,6 +231,32 @@ def read_line_frames(
         if progress:
             progress({"phase": "frames", "done": i + 1, "total": len(paths)})
     return frames
+
+
+def missing_masks_message(missing: list[str], total: int, masks: Path) -> str:
+    """What to say when `missing` frames (of `total`) have no ``NAME_mask.png`` in `masks`."""
+    shown = ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
+    return (
+        f"{len(missing)} of {total} frames have no NAME_mask.png in {masks} ({shown}); "
+        "give the masks, or ask for proposed ones (--propose)"
+    )
+
+
+def decode_uploads(uploads: list[tuple[str, bytes]]) -> list[np.ndarray]:
+    """Decode uploaded photos, in order; the first one that fails is named in the error.
+
+    Raises:
+        ImageError: a photo that cannot be decoded (named).
+    """
+    from core.io.images import ImageError, read_image
+
+    decoded = []
+    for file_name, data in uploads:
+        try:
+            decoded.append(read_image(data))
+        except ImageError as err:
+            raise ImageError(f"{file_name}: {err}") from err
+    return decoded
 
 
 def count_line_frames(frames_dir: str | os.PathLike) -> tuple[int, int]:
@@ -268,16 +290,12 @@ def write_uploaded_frames(
     """
     import re
 
-    from core.io.images import ImageError, read_image, write_png
+    from core.io.images import write_png
 
     if not min_frames <= len(uploads) <= max_frames:
         raise ValueError(f"give {min_frames} to {max_frames} photos, got {len(uploads)}")
-    decoded, names = [], []
-    for file_name, data in uploads:
-        try:
-            decoded.append(read_image(data))
-        except ImageError as err:
-            raise ImageError(f"{file_name}: {err}") from err
+    decoded, names = decode_uploads(uploads), []
+    for file_name, _ in uploads:
         stem = re.sub(r"[^A-Za-z0-9_-]+", "_", Path(file_name).stem).strip("_") or "photo"
         name, n = stem, 1
         while name in names:

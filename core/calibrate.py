@@ -102,7 +102,11 @@ def input_statistics(model: Any, crops: np.ndarray, batch_size: int = 16) -> lis
 
 
 def shift_batchnorm(
-    model: Any, reference: np.ndarray, target: np.ndarray, *, min_crops: int = MIN_CROPS
+    model: Any,
+    reference: np.ndarray | list[tuple[Any, Any]],
+    target: np.ndarray,
+    *,
+    min_crops: int = MIN_CROPS,
 ) -> Any:
     """A copy of `model` whose BatchNorm statistics moved from `reference` crops to `target`'s.
 
@@ -116,7 +120,8 @@ def shift_batchnorm(
 
     Args:
         model: a network in eval mode (left unchanged).
-        reference: (N, H, W, 3) uint8 crops of the kind the network was trained on (the world).
+        reference: (N, H, W, 3) uint8 crops of the kind the network was trained on (the world),
+            or their `input_statistics` through `model`, measured once for many targets.
         target: (M, H', W', 3) uint8 crops of the footage, min_crops <= M <= MAX_CROPS, cut the
             same way.
         min_crops: the fewest target crops accepted (`MIN_CROPS`; tests of the arithmetic use 1).
@@ -144,7 +149,9 @@ def shift_batchnorm(
     layers = batchnorm_layers(moved)
     if not layers:
         raise ValueError("the model has no BatchNorm layer to calibrate")
-    source = input_statistics(moved, reference)
+    source = reference if isinstance(reference, list) else input_statistics(moved, reference)
+    if len(source) != len(layers):
+        raise ValueError(f"{len(source)} reference statistics for {len(layers)} BatchNorm layers")
     low, high = VARIANCE_RATIO
 
     def move(index: int):
@@ -176,6 +183,11 @@ def choose_crops(crops: np.ndarray, n: int = DEFAULT_CROPS) -> np.ndarray:
     from core.robustness import spread_indices
 
     return np.asarray(crops)[spread_indices(len(crops), n)]
+
+
+def _crop_sized(image: np.ndarray, tiling: Any) -> bool:
+    """True for an image detection scores whole (`LocalDetector.is_crop_sized`): no mask needed."""
+    return max(image.shape[:2]) <= tiling.whole_max_side
 
 
 def world_reference_crops(
@@ -240,7 +252,7 @@ def read_footage(
     footage, missing = [], []
     for path in (paths[i] for i in spread_indices(len(paths), limit)):
         image = read_image(path)
-        if max(image.shape[:2]) <= tiling.whole_max_side:
+        if _crop_sized(image, tiling):
             footage.append((image, None))
             continue
         mask_path = masks / f"{path.stem}_mask.png"
@@ -255,11 +267,10 @@ def read_footage(
             continue
         footage.append((image, (mask > 0).astype(np.uint8)))
     if missing:
-        shown = ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
-        raise FileNotFoundError(
-            f"{len(missing)} full frames have no NAME_mask.png in {masks} ({shown}); give the "
-            "masks, or ask for proposed ones (--propose)"
-        )
+        from core.adapt import missing_masks_message
+
+        full_frames = len(missing) + sum(mask is not None for _, mask in footage)
+        raise FileNotFoundError(missing_masks_message(missing, full_frames, masks))
     return footage
 
 
@@ -301,7 +312,7 @@ def footage_crops(
     side = tiling.crop_out
     crops = []
     for index, (image, mask) in enumerate(frames):
-        if max(image.shape[:2]) <= tiling.whole_max_side:
+        if _crop_sized(image, tiling):
             crops.append(cv2.resize(image, (side, side), interpolation=cv2.INTER_AREA))
             continue
         if mask is None:
@@ -310,6 +321,58 @@ def footage_crops(
     if not crops:
         raise ValueError("no crop could be cut: do the rail masks show the track?")
     return choose_crops(np.stack(crops), n)
+
+
+class Calibrator:
+    """Calibrates one local detector to any number of targets, measuring the world once.
+
+    `calibrate_detector` for one target; the battery calibrates to every corruption in turn, and
+    the reference crops' statistics through the base network are the same each time.
+
+    Args:
+        detector: a `core.detect.pipeline.LocalDetector` (a PatchClass network or an ensemble),
+            not already calibrated.
+        reference: crops of the world (default `world_reference_crops()`).
+
+    Raises:
+        ValueError: not a local detector, or an already calibrated one.
+    """
+
+    def __init__(self, detector: Any, reference: np.ndarray | None = None) -> None:
+        from core.detect.pipeline import LocalDetector
+
+        if not isinstance(detector, LocalDetector):
+            raise ValueError(
+                f"calibration works for local detectors (PatchClass and their ensembles), not "
+                f"{type(detector).__name__}"
+            )
+        if "calibration" in detector.card:
+            # Its statistics no longer describe the world, so the world's crops are no reference.
+            raise ValueError(
+                f"{detector.name or 'these weights'} are already calibrated; calibrate the "
+                f"weights they came from ({detector.card.get('calibrated_from') or 'their base'}) "
+                "instead"
+            )
+        reference = world_reference_crops() if reference is None else reference
+        self.detector = detector
+        self.reference_crops = int(len(reference))
+        self.reference = input_statistics(detector.model, reference)
+
+    def calibrate(self, target: np.ndarray, *, source: str = "", min_crops: int = MIN_CROPS):
+        """A copy of the detector calibrated to `target` crops (see `calibrate_detector`)."""
+        from core.detect.pipeline import LocalDetector
+
+        base = self.detector
+        model = shift_batchnorm(base.model, self.reference, target, min_crops=min_crops)
+        card = dict(base.card)
+        card["calibration"] = {
+            "target_crops": int(len(target)),
+            "reference_crops": self.reference_crops,
+            "source": source,
+            "base_sha256": base.card.get("sha256", ""),
+        }
+        name = f"{base.name}+calibrated" if base.name else "calibrated"
+        return LocalDetector(model, card, name=name, tiling=base.tiling, device=base.device)
 
 
 def calibrate_detector(
@@ -337,30 +400,8 @@ def calibrate_detector(
     Raises:
         ValueError: not a local detector, an already calibrated one, or bad target crops.
     """
-    from core.detect.pipeline import LocalDetector
-
-    if not isinstance(detector, LocalDetector):
-        raise ValueError(
-            f"calibration works for local detectors (PatchClass and their ensembles), not "
-            f"{type(detector).__name__}"
-        )
-    if "calibration" in detector.card:
-        # Its statistics no longer describe the world, so the world's crops are no reference.
-        raise ValueError(
-            f"{detector.name or 'these weights'} are already calibrated; calibrate the weights "
-            f"they came from ({detector.card.get('calibrated_from') or 'their base'}) instead"
-        )
-    reference = world_reference_crops() if reference is None else reference
-    model = shift_batchnorm(detector.model, reference, target, min_crops=min_crops)
-    card = dict(detector.card)
-    card["calibration"] = {
-        "target_crops": int(len(target)),
-        "reference_crops": int(len(reference)),
-        "source": source,
-        "base_sha256": detector.card.get("sha256", ""),
-    }
-    name = f"{detector.name}+calibrated" if detector.name else "calibrated"
-    return LocalDetector(model, card, name=name, tiling=detector.tiling, device=detector.device)
+    calibrator = Calibrator(detector, reference)
+    return calibrator.calibrate(target, source=source, min_crops=min_crops)
 
 
 def save_calibrated(detector: Any, out: str | os.PathLike) -> Path:
@@ -406,21 +447,14 @@ def calibrate_photos(
             detector.
         ImageError: a photo that cannot be decoded (named).
     """
+    from core.adapt import decode_uploads
     from core.detect.railmask import propose_rail_mask
     from core.detect.reconstruction import detector_from_weights
-    from core.detect.tiling import TilingConfig
-    from core.io.images import ImageError, read_image
 
-    images = []
-    for file_name, data in photos:
-        try:
-            images.append(read_image(data))
-        except ImageError as err:
-            raise ImageError(f"{file_name}: {err}") from err
-    whole = TilingConfig().whole_max_side
+    images = decode_uploads(list(photos))
     detector = detector_from_weights(base)
     footage = [
-        (image, None if max(image.shape[:2]) <= whole else propose_rail_mask(image))
+        (image, None if _crop_sized(image, detector.tiling) else propose_rail_mask(image))
         for image in images
     ]
     source = f"{len(photos)} uploaded photos"

@@ -464,14 +464,19 @@ def robustness_report(
     total = len(indices) * len(chosen)
     results: dict[str, dict[str, Any]] = {}
     setting: tuple[int, float] | None = None
+    calibrator = None
+    if calibration is not None:
+        from core.calibrate import Calibrator
+
+        calibrator = Calibrator(detector, calibration)  # the clean crops, measured once
     for step, corruption in enumerate(chosen):
         clean = _CleanRail()
         offset = step * len(indices)
         start = time.perf_counter()
         scorer = (
             detector
-            if calibration is None
-            else _calibrated(detector, calibration, corruption, seed)
+            if calibrator is None
+            else _calibrated(calibrator, calibration, corruption, seed)
         )
         report = evaluate_samples(
             scorer,
@@ -522,15 +527,13 @@ def robustness_report(
     }
 
 
-def _calibrated(detector: Any, crops: np.ndarray, corruption: Corruption, seed: int) -> Any:
-    """`detector` calibrated to `crops` under `corruption` (the clean crops as the reference)."""
-    from core.calibrate import calibrate_detector
-
+def _calibrated(calibrator: Any, crops: np.ndarray, corruption: Corruption, seed: int) -> Any:
+    """The calibrator's detector calibrated to `crops` under `corruption`."""
     name = f"{corruption.name}:calibration"
     target = np.stack(
         [corruption(crop, corruption_rng(seed, name, i)) for i, crop in enumerate(crops)]
     )
-    return calibrate_detector(detector, target, crops, source=name, min_crops=1)
+    return calibrator.calibrate(target, source=name, min_crops=1)
 
 
 def robust_setting(

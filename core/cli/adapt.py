@@ -18,13 +18,8 @@ from core.adapt import ANCHOR
 from core.io.weights import DEFAULT_DETECTOR
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser(
-        "adapt",
-        help="fine-tune a local detector on your own line's frames (+ rail masks)",
-        description=__doc__.splitlines()[0],
-    )
-    parser.add_argument("--frames", type=Path, required=True, help="folder of NAME.png frames")
+def add_mask_source_arguments(parser: argparse.ArgumentParser) -> None:
+    """--masks DIR | --propose: where the rail masks of --frames come from (adapt, calibrate)."""
     source = parser.add_mutually_exclusive_group()
     source.add_argument(
         "--masks",
@@ -37,6 +32,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="propose the rail masks that are missing (rail-mask proposer)",
     )
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "adapt",
+        help="fine-tune a local detector on your own line's frames (+ rail masks)",
+        description=__doc__.splitlines()[0],
+    )
+    parser.add_argument("--frames", type=Path, required=True, help="folder of NAME.png frames")
+    add_mask_source_arguments(parser)
     parser.add_argument("--out", type=Path, required=True, help="weights to write (.safetensors)")
     parser.add_argument(
         "--base",

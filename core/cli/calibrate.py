@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from core.calibrate import DEFAULT_CROPS, MAX_CROPS, MIN_CROPS
+from core.cli.adapt import add_mask_source_arguments
 from core.cli.score import add_weights_arguments
 
 
@@ -27,16 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_weights_arguments(parser)
     parser.add_argument("--frames", type=Path, required=True, help="folder of frames or crops")
-    source = parser.add_mutually_exclusive_group()
-    source.add_argument(
-        "--masks",
-        type=Path,
-        default=None,
-        help="folder of NAME_mask.png for full frames (default: the frames' folder)",
-    )
-    source.add_argument(
-        "--propose", action="store_true", help="propose the rail masks full frames lack"
-    )
+    add_mask_source_arguments(parser)  # full frames only: crop-sized images need no mask
     parser.add_argument(
         "--crops",
         type=int,

@@ -8,28 +8,10 @@ import torch
 
 from core.__main__ import main
 from core.calibrate import MIN_CROPS
-from core.data.folder import Sample, write_sample
 from core.detect.pipeline import LocalDetector
 from core.io.images import write_png
 
 torch.set_num_threads(1)
-SIZE = 64
-
-
-def write_set(root, brightness, seed=0, n=4):
-    """`n` crops, the odd ones with an obstacle."""
-    rng = np.random.default_rng(seed)
-    rail = np.zeros((SIZE, SIZE), np.uint8)
-    rail[:, 16:48] = 1
-    for i in range(n):
-        image = (rng.integers(40, 140, (SIZE, SIZE, 3)) * brightness).astype(np.uint8)
-        obstacle = None
-        if i % 2:
-            obstacle = np.zeros((SIZE, SIZE), np.uint8)
-            obstacle[20:36, 22:40] = 1
-            image[obstacle == 1] = (230, 30, 200)
-        write_sample(root, Sample(f"img{i}", image, rail, obstacle, obstacle is not None, None))
-    return root
 
 
 @pytest.fixture
@@ -40,8 +22,8 @@ def world_crops(monkeypatch):
     return crops
 
 
-def test_calibrate_writes_weights_that_load_anywhere(tmp_path, world_crops, capsys):
-    frames = write_set(tmp_path / "line", brightness=0.5, n=2 * MIN_CROPS + 2)
+def test_calibrate_writes_weights_that_load_anywhere(tmp_path, world_crops, write_crop_set, capsys):
+    frames = write_crop_set(tmp_path / "line", brightness=0.5, n=2 * MIN_CROPS + 2)
     out = tmp_path / "line.safetensors"
     args = ["calibrate", "--untrained", "--frames", str(frames), "--out", str(out)]
     assert main([*args, "--crops", str(MIN_CROPS)]) == 0
@@ -59,8 +41,8 @@ def test_calibrate_writes_weights_that_load_anywhere(tmp_path, world_crops, caps
     assert (tmp_path / "scores" / "img0_score.npy").is_file()
 
 
-def test_calibrate_refuses_bad_arguments(tmp_path, world_crops, capsys):
-    frames = write_set(tmp_path / "line", brightness=0.5)
+def test_calibrate_refuses_bad_arguments(tmp_path, world_crops, write_crop_set, capsys):
+    frames = write_crop_set(tmp_path / "line", brightness=0.5)
     base = ["calibrate", "--untrained", "--frames", str(frames)]
     assert main([*base, "--crops", "0", "--out", str(tmp_path / "x.safetensors")]) == 2
     assert "--crops" in capsys.readouterr().err
@@ -73,9 +55,9 @@ def test_calibrate_refuses_bad_arguments(tmp_path, world_crops, capsys):
     assert "frame" in capsys.readouterr().err and not (tmp_path / "x.safetensors").exists()
 
 
-def test_robustness_calibrated_per_corruption(tmp_path, capsys):
-    data = write_set(tmp_path / "test", brightness=1.0)
-    other = write_set(tmp_path / "other", brightness=1.0, seed=3, n=2 * MIN_CROPS)
+def test_robustness_calibrated_per_corruption(tmp_path, write_crop_set, capsys):
+    data = write_crop_set(tmp_path / "test", brightness=1.0)
+    other = write_crop_set(tmp_path / "other", brightness=1.0, seed=3, n=2 * MIN_CROPS)
     out = tmp_path / "rb.json"
     args = ["robustness", "--untrained", "--data", str(data), "--json", str(out)]
     args += ["--corruptions", "none,exposure_down", "--limit", "2"]

@@ -7,14 +7,12 @@ import pytest
 import torch
 
 from core.__main__ import main
-from core.data.folder import Sample, write_sample
 from core.io.images import write_png
 from core.io.weights import save_weights
 from core.models import create_model
 from core.robustness import LOCAL_KEYS, RAILMASK_KEYS
 
 torch.set_num_threads(1)
-SIZE = 64
 RUN = ["none", "greyscale", "jpeg_q20"]
 
 
@@ -27,20 +25,8 @@ def weights(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    root = tmp_path_factory.mktemp("crops")
-    rng = np.random.default_rng(0)
-    rail = np.zeros((SIZE, SIZE), np.uint8)
-    rail[:, 16:48] = 1
-    for i in range(4):
-        image = rng.integers(40, 140, (SIZE, SIZE, 3), dtype=np.uint8)
-        obstacle = None
-        if i % 2:
-            obstacle = np.zeros((SIZE, SIZE), np.uint8)
-            obstacle[20:36, 22:40] = 1
-            image[obstacle == 1] = (230, 30, 200)
-        write_sample(root, Sample(f"img{i}", image, rail, obstacle, obstacle is not None, None))
-    return root
+def data_dir(tmp_path_factory, write_crop_set):
+    return write_crop_set(tmp_path_factory.mktemp("crops"))
 
 
 def check_schema(report, keys, names, data):
