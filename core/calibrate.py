@@ -224,8 +224,10 @@ def read_footage(
     the frames' folder), or the rail-mask proposer's when `propose` is set. Images labelled as
     holding an obstacle (a folder-format ``NAME.txt`` with flag 1, or an ``NAME_obstacle.png``
     without a label) are left out: calibration is for obstacle-free footage, and an obstacle's
-    features would be normalised away as if the camera had made them. With `limit`, only that many
-    of the rest, spread evenly over the sorted names, are read.
+    features would be normalised away as if the camera had made them (unlabelled targets of which
+    half hold an obstacle keep the AUROC gain but find fewer obstacles at the default:
+    docs/BENCHMARKS.md, twenty-third session). With `limit`, only that many of the rest, spread
+    evenly over the sorted names, are read.
 
     Returns:
         [(image (H, W, 3) uint8, rail mask (H, W) {0, 1} or None for a crop-sized image)].

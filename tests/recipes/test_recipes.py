@@ -96,10 +96,9 @@ def _without(config: dict, *paths: str) -> dict:
         (
             "local_rf21",
             [f"local_rf{k}" for k in (13, 29, 35, 51)],
-            # [eval] chooses only the card's default (K, θ), not what the network learns:
-            # local_rf21's, local_rf13's and local_rf51's are chosen under the battery
-            # (twentieth to twenty-second sessions), local_rf29/35's not yet.
-            ("recipe.name", "recipe.description", "model.name", "eval"),
+            # [eval] too: every K_p's card default (K, θ) is chosen under the battery alike
+            # (twentieth to twenty-third sessions), so the Teach page compares like with like.
+            ("recipe.name", "recipe.description", "model.name"),
         ),
         (
             "patchdiff_gan_hist",
