@@ -135,9 +135,9 @@ def calibrate_to_uploads(base: str) -> None:
             "proposed, each gives several crops along the track) or at least 16 crops. The crops "
             "show how this camera's colour, exposure and sharpness differ from the embedded "
             "world's, and the network's normalisation is moved to match, in about a minute. "
-            "Nothing is trained and no labels are needed. A photo with an obstacle in it makes "
-            "the detector a little more cautious (it finds fewer obstacles, flags no more clean "
-            "track)."
+            "Nothing is trained and no labels are needed. Photos with obstacles in them make the "
+            "result more cautious: it finds fewer obstacles than after obstacle-free photos, and "
+            "flags no more clean track."
         )
         photos = st.file_uploader(
             "Photos from your camera",
