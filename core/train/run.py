@@ -148,8 +148,7 @@ def train_recipe(
     from core.config import to_dict
     from core.io.weights import save_weights
 
-    section = recipe.ensemble if recipe.recipe.kind == "ensemble" else recipe.train
-    torch.set_num_threads(section.threads)
+    torch.set_num_threads(_threads_of(recipe))
     began = time.perf_counter()
     trainers = {
         "patchclass": train_patchclass,
