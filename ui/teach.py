@@ -144,7 +144,8 @@ is the obstacle's position. The image reports an obstacle when the largest densi
 The paper also tries adding global information (an autoencoder that paints an obstacle-free
 version of the image, compared with the original by a second local network); this app shows the
 purely local method, which had the best F1 in the paper (the global variants reach a slightly
-higher AUROC).
+higher AUROC). Pixel AUROC rewards a smooth map as well as a right one: blurring the map raises it
+without finding one more obstacle. When two maps differ in smoothness, F1 is the fairer figure.
 """
 
 

@@ -9,6 +9,12 @@ top bins, and with 1 000 bins (the first version) its AP came out 0.005 low.
 
 Which pixels count: the rail pixels (evaluation mask E) of images that contain an obstacle;
 positives are the obstacle pixels inside E, negatives the other rail pixels of those images.
+
+Pixel AUROC favours smooth maps: near an obstacle's edge a smoother map ranks the pixels better.
+Blurring `local_rf21`'s maps with a Gaussian of σ = 1.5 px raised AUROC from 0.905 to 0.915 on the
+held-out world style and from 0.885 to 0.893 in distribution, while F1_best moved from 0.841 to
+0.850 and from 0.783 to 0.773 (docs/BENCHMARKS.md, twenty-fourth session). When two detectors'
+maps differ in smoothness, compare their F1 too.
 """
 
 from __future__ import annotations

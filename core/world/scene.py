@@ -918,7 +918,9 @@ def _sample_ground(
 
 
 # Sunny scenes with the shade of things outside the frame over the track (`offframe_shade`).
-OFFFRAME_SHADE_PROBABILITY = 0.4
+# 0.4 until the twenty-fourth session: the world's track contrast (`iqr`) reached the real 95 %
+# quantile on some fresh sets only.
+OFFFRAME_SHADE_PROBABILITY = 0.6
 
 
 def offframe_shade(extra: np.random.Generator, lighting: LightingSpec) -> LightingSpec:
@@ -1094,11 +1096,18 @@ WHITE_BALANCE_CASTS: dict[str, tuple[tuple[float, float], tuple[float, float], f
 CAST_PROBABILITY = 0.45  # frames with a clear cast; the others keep the small, old jitter
 
 
-def _cast_gains(rng: np.random.Generator) -> np.ndarray:
-    """Per-channel gains (3,) of one clear white-balance cast (WHITE_BALANCE_CASTS), luma ~1."""
+def _cast_gains(rng: np.random.Generator, cast: str = "") -> np.ndarray:
+    """Per-channel gains (3,) of one clear white-balance cast (WHITE_BALANCE_CASTS), luma ~1.
+
+    Args:
+        rng: draws the cast's direction and strength (and which cast, when `cast` is "").
+        cast: a WHITE_BALANCE_CASTS name, or "" to draw one with the table's probabilities.
+    """
     names = list(WHITE_BALANCE_CASTS)
-    p = [WHITE_BALANCE_CASTS[n][2] for n in names]
-    (a0, a1), (s0, s1), _ = WHITE_BALANCE_CASTS[names[int(rng.choice(len(names), p=p))]]
+    if not cast:
+        p = [WHITE_BALANCE_CASTS[n][2] for n in names]
+        cast = names[int(rng.choice(len(names), p=p))]
+    (a0, a1), (s0, s1), _ = WHITE_BALANCE_CASTS[cast]
     angle = math.radians(float(rng.uniform(a0, a1)))
     strength = float(rng.uniform(s0, s1))
     temperature, tint = strength * math.cos(angle), strength * math.sin(angle)
@@ -1107,6 +1116,34 @@ def _cast_gains(rng: np.random.Generator) -> np.ndarray:
     )  # R, G, B
     # Exposure decides brightness; a cast only moves colour.
     return gains / float(gains @ np.array([0.299, 0.587, 0.114]))
+
+
+# Training frames whose white balance is pulled toward blue on top of everything else: sky-lit
+# shade, overcast light and snow. Real crops are cooler than the world's, whose materials lean
+# warm: median B / (R + G + B) 0.328 against about 0.31, and the world's 95 % quantile reached the
+# real one by a hair or not at all (`chrom_b`, `core.world.stats`).
+COOL_LIGHT_PROBABILITY = 0.2
+WARM_CAST = 0.15  # log(B / R) below -WARM_CAST: a frame that already has a warm cast
+
+
+def cooler_light(extra: np.random.Generator, sensor: SensorSpec) -> SensorSpec:
+    """Sometimes add a blue cast (WHITE_BALANCE_CASTS["blue"]) to a training frame's gains.
+
+    In COOL_LIGHT_PROBABILITY of the frames, unless the frame has a clear warm cast already.
+    Drawn last from `extra`, the scene's generator for later content, so every other scene and
+    every earlier draw keep their values; gains stay within the sensor's [0.6, 1.6].
+
+    Args:
+        extra: the scene's generator for later content.
+        sensor: the frame's sensor as `_sample_sensor` drew it.
+    """
+    red, _, blue = sensor.colour_gain
+    # A frame with a clear warm cast (sodium light, low sun) keeps it: the world's red tail is
+    # as near the real one as its blue tail was.
+    if extra.random() >= COOL_LIGHT_PROBABILITY or math.log(blue / red) < -WARM_CAST:
+        return sensor
+    gains = np.clip(np.asarray(sensor.colour_gain) * _cast_gains(extra, "blue"), 0.6, 1.6)
+    return dataclasses.replace(sensor, colour_gain=tuple(float(g) for g in gains))
 
 
 def _sample_sensor(rng: np.random.Generator, width: int) -> SensorSpec:
@@ -1430,6 +1467,8 @@ def sample_scene(
     if style == "train" and lighting.time_of_day == "day" and lighting.sun > 0:
         lighting = offframe_shade(extra, lighting)
     sensor = _sample_sensor(rng, width)
+    if style == "train":
+        sensor = cooler_light(extra, sensor)
     objects, catenary = _sample_objects(
         rng, offsets, ground, camera.fx * 1920.0 / width, len(offsets) + 1
     )

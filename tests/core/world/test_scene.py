@@ -86,7 +86,8 @@ def test_white_balance_goes_blue_green_and_amber_but_hardly_magenta():
     # because its materials lean warm. The small everyday errors (the old look) stay common.
     assert 0.25 <= np.mean(blue | green) <= 0.5
     assert 0.1 <= np.mean(amber) <= 0.35
-    assert np.mean((np.abs(temperature) < 0.12) & (np.abs(tint) < 0.04)) >= 0.3
+    # (cooler_light pulls a fifth of the neutral training frames toward blue on top.)
+    assert np.mean((np.abs(temperature) < 0.12) & (np.abs(tint) < 0.04)) >= 0.25
     assert temperature.max() > 0.5 and temperature.min() < -0.4 and tint.max() > 0.25
     # Magenta casts turned grey ballast pink or violet: they stay small and rare.
     assert tint.min() > -0.25 and np.mean(tint < -0.1) < 0.1

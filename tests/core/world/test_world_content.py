@@ -11,6 +11,7 @@ import pytest
 from core.geometry.camera import Camera
 from core.geometry.track import Segment
 from core.world import render as render_module
+from core.world import scene as scene_module
 from core.world.render import render
 from core.world.scene import (
     BALLAST_NAMES,
@@ -33,6 +34,7 @@ from core.world.scene import (
 from core.world.textures import texture
 
 W, H = 160, 90
+LUMA = np.array([0.299, 0.587, 0.114])  # BT.601
 GAUGE, HEAD = 1.435, 0.07
 
 
@@ -73,7 +75,7 @@ def near_rows(spec: SceneSpec) -> np.ndarray:
 
 
 def luma(image: np.ndarray) -> np.ndarray:
-    return image.astype(np.float64) @ np.array([0.299, 0.587, 0.114])
+    return image.astype(np.float64) @ LUMA
 
 
 # ---- the held-out style ------------------------------------------------------------------------
@@ -290,7 +292,7 @@ def test_offframe_shade_is_drawn_in_sunny_training_scenes_only():
     specs = [sample_scene(seed, width=320, height=180) for seed in range(300)]
     sunny = [s for s in specs if s.lighting.time_of_day == "day" and s.lighting.sun > 0]
     shaded = [s.lighting.offframe_shade for s in sunny if s.lighting.offframe_shade > 0]
-    assert 0.3 < len(shaded) / len(sunny) < 0.5
+    assert 0.5 < len(shaded) / len(sunny) < 0.7
     assert min(shaded) >= 0.5 and max(shaded) <= 1.0
     assert all(s.lighting.offframe_shade == 0 for s in specs if s.lighting.time_of_day != "day")
     held = [sample_scene(seed, width=320, height=180, style="heldout") for seed in range(100)]
@@ -299,6 +301,29 @@ def test_offframe_shade_is_drawn_in_sunny_training_scenes_only():
     assert SceneSpec.from_json(record) == sunny[0]
     with pytest.raises(ValueError, match="offframe_shade"):
         LightingSpec(offframe_shade=1.5)
+
+
+def test_cooler_light_pulls_a_fifth_of_neutral_training_frames_toward_blue(monkeypatch):
+    def scenes(style="train", count=300):
+        return [sample_scene(s, width=320, height=180, style=style) for s in range(count)]
+
+    cooled = scenes()
+    monkeypatch.setattr(scene_module, "COOL_LIGHT_PROBABILITY", 0.0)
+    plain = scenes()
+    changed = [(c, p) for c, p in zip(cooled, plain, strict=True) if c != p]
+    assert 0.1 < len(changed) / len(plain) < 0.25  # a fifth, less the frames with a warm cast
+    for c, p in changed:
+        # Only the gains move, and toward blue: B / R rises, and brightness stays (luma ~1).
+        assert dataclasses.replace(c, sensor=p.sensor) == p
+        before, after = np.array(p.sensor.colour_gain), np.array(c.sensor.colour_gain)
+        assert after[2] / after[0] > before[2] / before[0]
+        assert abs(LUMA @ after - LUMA @ before) < 0.1
+        assert all(0.6 <= g <= 1.6 for g in c.sensor.colour_gain)
+        assert math.log(before[2] / before[0]) >= -scene_module.WARM_CAST  # warm casts are kept
+    # The held-out style never draws it: its scenes are the same whatever the probability.
+    held = scenes("heldout", 60)
+    monkeypatch.setattr(scene_module, "COOL_LIGHT_PROBABILITY", 1.0)
+    assert scenes("heldout", 60) == held
 
 
 def test_cast_shadow_geometry():
