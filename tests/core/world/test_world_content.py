@@ -12,6 +12,7 @@ from core.geometry.camera import Camera
 from core.geometry.track import Segment
 from core.world import render as render_module
 from core.world import scene as scene_module
+from core.world.colour import LUMA
 from core.world.render import render
 from core.world.scene import (
     BALLAST_NAMES,
@@ -34,7 +35,6 @@ from core.world.scene import (
 from core.world.textures import texture
 
 W, H = 160, 90
-LUMA = np.array([0.299, 0.587, 0.114])  # BT.601
 GAUGE, HEAD = 1.435, 0.07
 
 
