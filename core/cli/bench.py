@@ -2,7 +2,8 @@
 
 Measures, with the weights loaded: a K_d / θ change (localise + detection_overlay) on a 224 crop and
 on a 1920x1080 frame (median of repeats); the first detection on a 224 crop (score + localise) warm
-and cold (including the weights load); full-frame scoring time; peak memory (process max RSS and
+and cold (including the weights load); full-frame scoring time; the rail-mask proposal of that frame
+(`--proposer`, generous mode as `detect` uses it, warm, median); peak memory (process max RSS and
 the tracemalloc peak of numpy buffers during the full-frame score). Prints a table, writes JSON.
 
 With ``--train-step MODEL`` it times PatchClass training steps instead (random batches of
@@ -32,6 +33,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", type=Path, default=None, help="write the figures here")
     parser.add_argument("--repeats", type=int, default=15, help="repeats per timed step")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic inputs")
+    parser.add_argument(
+        "--proposer",
+        default="railmask",
+        help="rail-mask proposer whose full-frame proposal is timed: a shipped name or a "
+        ".safetensors file with its .json card (default railmask)",
+    )
     parser.add_argument(
         "--train-step",
         metavar="MODEL",
@@ -123,6 +130,17 @@ def _synthetic_frame(seed: int, width: int = 1920, height: int = 1080):
     return image, mask, "synthetic trapezoid track (core.data.synth.make_demo_frame unavailable)"
 
 
+def _proposal_median_s(frame, proposer: str, repeats: int) -> tuple[float, int]:
+    """(median seconds of a warm generous proposal of `frame`, long side the network ran at)."""
+    from core.detect.railmask import load_proposer, propose_rail_mask
+
+    model = load_proposer(str(proposer))  # load outside the timing, as the app keeps it cached
+    long_side = model.config.inference_size or model.config.working_size
+    propose_rail_mask(frame, proposer, generous=True)  # warm-up
+    seconds = _median_s(lambda _: propose_rail_mask(frame, proposer, generous=True), repeats)
+    return seconds, long_side
+
+
 def _current_rss_mb() -> float | None:
     """Resident set size now (Linux /proc), for the baseline under a peak; None elsewhere."""
     try:
@@ -202,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
     rss_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     # Scores of an untrained net hover near 0.5, so θ = 0.3 floods the frame: the worst case.
     frame_retune_s = _median_s(retune(frame_score.anomaly_map, frame_mask, frame), args.repeats)
+    propose_s, propose_size = _proposal_median_s(frame, args.proposer, args.repeats)
 
     figures = {
         "weights": detector.name,
@@ -222,6 +241,9 @@ def run(args: argparse.Namespace) -> int:
         ),
         "frame_score_s": frame_score_s,
         "frame_retune_median_s": frame_retune_s,
+        "proposer": str(args.proposer),
+        "proposer_long_side_px": propose_size,
+        "frame_propose_median_s": propose_s,
         "rss_peak_before_frame_mb": rss_before_mb,
         "rss_before_frame_mb": rss_now_mb,
         "rss_peak_mb": rss_peak_mb,
@@ -235,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
         ("224 crop: K_d/θ change, median", crop_retune_s * 1000, "ms"),
         (f"1920x1080: score ({len(frame_score.crops)} crops)", frame_score_s, "s"),
         ("1920x1080: K_d/θ change, median", frame_retune_s * 1000, "ms"),
+        (f"1920x1080: rail mask at {propose_size} px, median", propose_s, "s"),
         ("RSS before scoring the frame", rss_now_mb or float("nan"), "MB"),
         ("peak RSS (process, after the frame)", rss_peak_mb, "MB"),
         ("1920x1080: traced numpy peak", figures["frame_traced_peak_mb"], "MB"),

@@ -18,7 +18,12 @@ GENEROUS_THRESHOLD = 0.1  # the seed's P(background) <= 0.9 (§9)
 
 
 @functools.lru_cache(maxsize=4)
-def _load(weights: str):
+def load_proposer(weights: str):
+    """The ``railmask_unet`` of a shipped name or ``.safetensors`` path, loaded once per process.
+
+    Raises:
+        WeightsError: no such weights, or a bad file or card.
+    """
     from core.io.weights import load_weights
 
     return load_weights(weights).model
@@ -43,9 +48,9 @@ def rail_probability(image: np.ndarray, weights: str | os.PathLike = "railmask")
 
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3:
         raise ValueError("image must be an (H, W, 3) uint8 RGB array")
-    model = _load(os.fspath(weights))
+    model = load_proposer(os.fspath(weights))
     with torch.inference_mode():
-        logits = model(preprocess(image))
+        logits = model(preprocess(image), long_side=model.config.inference_size or None)
         probability = torch.softmax(logits.float(), dim=1)[0, 1]
     return np.ascontiguousarray(probability.numpy(), dtype=np.float32)
 
@@ -86,8 +91,9 @@ def propose_rail_mask(
     """Rail mask of every track in a frame (seed convention: rail heads and the area between).
 
     Args:
-        image: (H, W, 3) uint8 RGB, any size; the network runs at its working resolution
-            (long side ``model.config.working_size``) and the result is resized back.
+        image: (H, W, 3) uint8 RGB, any size; the network runs at long side
+            ``model.config.inference_size`` (``working_size`` when 0) and the result is
+            resized back.
         weights: shipped name or ``.safetensors`` path of a ``railmask_unet``.
         threshold: P(rail) at or above which a pixel is rail.
         generous: the seed's proposer mode (P(rail) >= 0.1) plus gap closing and hole filling,

@@ -21,6 +21,7 @@ from core.models.blocks import conv_bn_relu
 from core.models.registry import register_model
 
 _DOWNSAMPLING = 32  # five stride-2 stages
+TRAINING_ASPECT = 9 / 16  # height / width of the frames the network is trained on (16:9 video)
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,19 +29,28 @@ class RailMaskConfig:
     """Architecture and working resolution of the rail-mask network.
 
     Attributes:
-        working_size: the long side in px at which the network runs; any input is resized to it
-            (aspect kept), padded to a multiple of 32, and the logits are resized back.
+        working_size: the long side in px of the training frames, and the size the network
+            runs at unless told otherwise: any input is resized to it (aspect kept), padded to a
+            multiple of 32, and the logits are resized back.
+        inference_size: the long side in px at which a whole frame is proposed
+            (`core.detect.railmask.rail_probability`); 0 = `working_size`. Training frames are
+            windows zoomed 1 to `data.zoom` times into a scene, so a whole frame at
+            `working_size` shows its track at the smallest scale the network has seen; a larger
+            size puts it mid-range.
         width: channel count of the first stage; later stages use 1.5x, 2x, 3x, 4x of it.
         in_channels: 3 (RGB).
     """
 
     working_size: int = 320
+    inference_size: int = 0
     width: int = 16
     in_channels: int = 3
 
     def __post_init__(self) -> None:
-        if not 64 <= self.working_size <= 2048:
-            raise ValueError(f"working_size must be in [64, 2048] px, got {self.working_size}")
+        for name in ("working_size", "inference_size"):
+            size = getattr(self, name)
+            if not 64 <= size <= 2048 and not (name == "inference_size" and size == 0):
+                raise ValueError(f"{name} must be in [64, 2048] px, got {size}")
         if self.width < 4 or self.width % 2:
             raise ValueError(f"width must be an even number >= 4, got {self.width}")
 
@@ -83,19 +93,50 @@ class RailMaskNet(nn.Module):
         )
         self.head = nn.Conv2d(c[0], 2, kernel_size=1)
 
-    def working_shape(self, height: int, width: int) -> tuple[int, int]:
-        """(h, w) the frame is resized to before padding: long side = `working_size`."""
-        scale = self.config.working_size / max(height, width)
+    def working_shape(
+        self, height: int, width: int, long_side: int | None = None
+    ) -> tuple[int, int]:
+        """(h, w) the frame is resized to before padding: long side `long_side` or working_size."""
+        scale = (long_side or self.config.working_size) / max(height, width)
         return max(1, round(height * scale)), max(1, round(width * scale))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    @property
+    def bottom_pad_rows(self) -> int:
+        """Rows of replicate padding below every training frame (12 at working size 320).
+
+        Training frames are 16:9 at `working_size`, so every batch pads the same number of rows
+        up to a multiple of 32, and the network has never seen a frame without them. Given none
+        (a square or 5:4 image, whose working height is already a multiple of 32), the shipped
+        proposer's mask frays near the bottom of the frame, where the track is widest.
+        Mean IoU at 320 px without and with the rows: 0.855 -> 0.929 on 40 fresh 5:4 world
+        frames, 0.906 -> 0.950 on 40 square held-out-style frames (docs/BENCHMARKS.md, "The
+        proposer's bottom padding and a larger inference size").
+        """
+        return -round(self.config.working_size * TRAINING_ASPECT) % _DOWNSAMPLING
+
+    def padding(self, h: int, w: int) -> tuple[int, int]:
+        """(rows below, columns right) that pad an (h, w) working image to multiples of 32.
+
+        At least `bottom_pad_rows` rows go below, as in training (a frame whose own padding would
+        be smaller gets 32 more).
+        """
+        pad_h, pad_w = -h % _DOWNSAMPLING, -w % _DOWNSAMPLING
+        if pad_h < self.bottom_pad_rows:
+            pad_h += _DOWNSAMPLING
+        return pad_h, pad_w
+
+    def forward(self, x: torch.Tensor, long_side: int | None = None) -> torch.Tensor:
+        """Logits at the input's size, from the network run at long side `long_side` px.
+
+        `long_side` defaults to `working_size`, the training frames' size.
+        """
         if x.ndim != 4 or x.shape[1] != self.in_channels:
             raise ValueError(f"expected (B, {self.in_channels}, H, W) input, got {tuple(x.shape)}")
         height, width = x.shape[-2:]
-        h, w = self.working_shape(height, width)
+        h, w = self.working_shape(height, width, long_side)
         if (h, w) != (height, width):
             x = F.interpolate(x, size=(h, w), mode="bilinear", align_corners=False, antialias=True)
-        pad_h, pad_w = -h % _DOWNSAMPLING, -w % _DOWNSAMPLING
+        pad_h, pad_w = self.padding(h, w)
         # Replicate padding: zero (= ImageNet mean grey) borders would look like a scene edge.
         x = F.pad(x, (0, pad_w, 0, pad_h), mode="replicate")
         skips = []

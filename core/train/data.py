@@ -45,6 +45,7 @@ from core.config import (
     RailMaskDataConfig,
     ReconstructionSamplingConfig,
 )
+from core.models.railmask import TRAINING_ASPECT
 from core.world.colour import apply_gains, greyscale, hue_rotate, random_white_balance_gains
 from core.world.effects import down_up, linear_motion_blur
 
@@ -978,7 +979,7 @@ _FRAME = (1920, 1080)  # (width, height) of the rendered scenes the windows are 
 
 def frame_shape(working_size: int) -> tuple[int, int]:
     """(h, w) of 16:9 training frames with long side `working_size`."""
-    return round(working_size * 9 / 16), working_size
+    return round(working_size * TRAINING_ASPECT), working_size
 
 
 def render_frames(

@@ -10,6 +10,7 @@ from sklearn.metrics import roc_auc_score
 
 from core.__main__ import main
 from core.data.folder import FolderDataset, Sample, write_sample
+from core.detect.railmask import load_proposer
 from core.evaluate import REQUIRED_KEYS
 from core.io.images import write_png
 from core.io.weights import save_weights
@@ -209,6 +210,8 @@ def test_bench_writes_figures(tmp_path, weights):
     assert main(["bench", "--weights", str(weights), "--repeats", "1", "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
     assert figures["frame_score_s"] > 0 and figures["rss_peak_mb"] > 0
+    assert figures["frame_propose_median_s"] > 0
+    assert figures["proposer_long_side_px"] == load_proposer("railmask").config.inference_size
 
 
 def test_bench_train_step_times_each_sub_crop(tmp_path, capsys):
