@@ -580,7 +580,8 @@ def adapt_railmask(
 
     The proposer's own recipe with the line's frames (``data.frames_folder``) beside 60 world
     frames, from the shipped weights, `settings.railmask_steps` steps; its IoU on the held-out
-    frames with given masks is the before/after.
+    frames with given masks, at their own size and the proposer's inference size, is the
+    before/after.
 
     Returns:
         ``{"weights", "frames", "before", "after"}`` (IoU dicts of
@@ -589,7 +590,6 @@ def adapt_railmask(
     from core.config import parse_recipe, to_toml
     from core.io.images import write_png, write_text
     from core.io.weights import load_card, load_weights, resolve_weights
-    from core.train.data import frame_shape, resize_frame
     from core.train.run import TrainOptions, railmask_iou, train_recipe
 
     given = [f for f in adapt_frames if f.mask_source == "given"]
@@ -623,15 +623,24 @@ def adapt_railmask(
         log_every=10,
     )
     recipe = parse_recipe(config)
-    height, width = frame_shape(int(base_card["model_config"]["working_size"]))
-    resized = [resize_frame(f.image, f.rail_mask, (height, width)) for f in held]
-    images, masks = (np.stack(arrays) for arrays in zip(*resized, strict=True))
-    before = railmask_iou(load_weights("railmask").model, images, masks)
+    # The held-out frames at their own size, run at the size `detect` proposes at, so before and
+    # after are what a user of the line would get.
+    images, masks = [f.image for f in held], [f.rail_mask for f in held]
+    base = load_weights("railmask").model
+    long_side = base.config.inference_size or None
+    before = railmask_iou(base, images, masks, long_side=long_side)
     progress({"phase": "railmask", "message": f"fine-tuning the proposer on {len(given)} frames"})
-    summary: dict[str, Any] = {"frames": len(given), "holdout": len(held), "before": before}
+    summary: dict[str, Any] = {
+        "frames": len(given),
+        "holdout": len(held),
+        "long_side_px": long_side or base.config.working_size,
+        "before": before,
+    }
 
     def validate(model) -> tuple[dict[str, Any], None]:
-        summary["after"] = railmask_iou(model, images, masks)
+        summary["after"] = railmask_iou(
+            model, images, masks, long_side=model.config.inference_size or None
+        )
         return {"line_holdout": summary["after"]}, None
 
     path = out.with_name(f"{name}.safetensors")

@@ -816,12 +816,22 @@ def train_railmask(
     return model, card
 
 
-def railmask_iou(model, images, masks, batch_size: int = 8) -> dict[str, float]:
+def railmask_iou(
+    model, images, masks, batch_size: int = 8, long_side: int | None = None
+) -> dict[str, float]:
     """Pooled rail IoU at P(rail) >= 0.5 and in generous mode, plus the generous mode's recall.
 
-    Shapes:
-        images: (N, h, w, 3) uint8; masks: (N, h, w) uint8 {0, 1}.
+    Args:
+        model: a ``railmask_unet``.
+        images: (N, h, w, 3) uint8, or a sequence of (h_i, w_i, 3) uint8 frames of any sizes
+            (batched where neighbours share a size).
+        masks: the matching (h_i, w_i) uint8 {0, 1} rail masks.
+        batch_size: frames per forward pass.
+        long_side: the long side in px the network runs at (`RailMaskNet.forward`); None: its
+            working size (training validation on working-size frames).
     """
+    from itertools import groupby
+
     import numpy as np
     import torch
 
@@ -832,10 +842,15 @@ def railmask_iou(model, images, masks, batch_size: int = 8) -> dict[str, float]:
     counts = {"inter": 0, "union": 0, "g_inter": 0, "g_union": 0, "target": 0}
     with torch.inference_mode():
         for start in range(0, len(images), batch_size):
-            logits = model(preprocess(images[start : start + batch_size]))
-            probability = torch.softmax(logits.float(), dim=1)[:, 1].numpy()
+            chunk = images[start : start + batch_size]
+            # Runs of neighbours with one size go through the network together.
+            batches = [np.stack(list(run)) for _, run in groupby(chunk, key=np.shape)]
+            probability = []
+            for batch in batches:
+                logits = model(preprocess(batch), long_side)
+                probability.extend(torch.softmax(logits.float(), dim=1)[:, 1].numpy())
             for p, target in zip(probability, masks[start : start + batch_size], strict=True):
-                target = target.astype(bool)
+                target = np.asarray(target).astype(bool)
                 plain = p >= 0.5
                 generous = mask_from_probability(p, generous=True).astype(bool)
                 counts["inter"] += int(np.sum(plain & target))

@@ -1,5 +1,8 @@
+import numpy as np
+import torch
+
 from core.config import LocalEvalConfig
-from core.train.run import _pick_default
+from core.train.run import _pick_default, railmask_iou
 
 GRID = {
     "kernels": [7, 11],
@@ -57,3 +60,31 @@ def test_robust_hands_the_recipes_battery_to_robust_setting(monkeypatch, tmp_pat
     assert (calls["kernels"], calls["thresholds"]) == ((7, 11), (0.9, 0.95))
     calls["progress"](3, 10)
     assert seen[-1] == {"phase": "eval", "done": 3, "total": 10}
+
+
+class _LeftHalfIsRail(torch.nn.Module):
+    """Stands in for railmask_unet: rail exactly on the left half, whatever the input."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls = []
+
+    def forward(self, x, long_side=None):
+        self.calls.append((tuple(x.shape), long_side))
+        logits = torch.zeros(x.shape[0], 2, *x.shape[-2:])
+        logits[:, 0, :, x.shape[-1] // 2 :] = 10.0  # background
+        logits[:, 1, :, : x.shape[-1] // 2] = 10.0  # rail
+        return logits
+
+
+def test_railmask_iou_pools_frames_of_any_size_at_the_given_long_side():
+    frames = [np.zeros((20, 40, 3), np.uint8), np.zeros((20, 40, 3), np.uint8)]
+    frames.append(np.zeros((30, 30, 3), np.uint8))  # another size: its own forward pass
+    left = np.zeros((20, 40), np.uint8)
+    left[:, :20] = 1  # predicted exactly: 400 of 400
+    full = np.ones((30, 30), np.uint8)  # 450 of the 900 pixels predicted
+    model = _LeftHalfIsRail()
+    iou = railmask_iou(model, frames, [left, left, full], batch_size=8, long_side=64)
+    assert iou["iou"] == round((400 + 400 + 450) / (400 + 400 + 900), 4)
+    assert iou["n"] == 3
+    assert model.calls == [((2, 3, 20, 40), 64), ((1, 3, 30, 30), 64)]
