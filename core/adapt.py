@@ -627,20 +627,17 @@ def adapt_railmask(
     # after are what a user of the line would get.
     images, masks = [f.image for f in held], [f.rail_mask for f in held]
     base = load_weights("railmask").model
-    long_side = base.config.inference_size or None
-    before = railmask_iou(base, images, masks, long_side=long_side)
+    before = railmask_iou(base, images, masks, long_side=base.proposal_size)
     progress({"phase": "railmask", "message": f"fine-tuning the proposer on {len(given)} frames"})
     summary: dict[str, Any] = {
         "frames": len(given),
         "holdout": len(held),
-        "long_side_px": long_side or base.config.working_size,
+        "long_side_px": base.proposal_size,
         "before": before,
     }
 
     def validate(model) -> tuple[dict[str, Any], None]:
-        summary["after"] = railmask_iou(
-            model, images, masks, long_side=model.config.inference_size or None
-        )
+        summary["after"] = railmask_iou(model, images, masks, long_side=model.proposal_size)
         return {"line_holdout": summary["after"]}, None
 
     path = out.with_name(f"{name}.safetensors")

@@ -135,10 +135,9 @@ def _proposal_median_s(frame, proposer: str, repeats: int) -> tuple[float, int]:
     from core.detect.railmask import load_proposer, propose_rail_mask
 
     model = load_proposer(str(proposer))  # load outside the timing, as the app keeps it cached
-    long_side = model.config.inference_size or model.config.working_size
     propose_rail_mask(frame, proposer, generous=True)  # warm-up
     seconds = _median_s(lambda _: propose_rail_mask(frame, proposer, generous=True), repeats)
-    return seconds, long_side
+    return seconds, model.proposal_size
 
 
 def _current_rss_mb() -> float | None:

@@ -50,7 +50,7 @@ def rail_probability(image: np.ndarray, weights: str | os.PathLike = "railmask")
         raise ValueError("image must be an (H, W, 3) uint8 RGB array")
     model = load_proposer(os.fspath(weights))
     with torch.inference_mode():
-        logits = model(preprocess(image), long_side=model.config.inference_size or None)
+        logits = model(preprocess(image), long_side=model.proposal_size)
         probability = torch.softmax(logits.float(), dim=1)[0, 1]
     return np.ascontiguousarray(probability.numpy(), dtype=np.float32)
 

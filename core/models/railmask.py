@@ -47,10 +47,10 @@ class RailMaskConfig:
     in_channels: int = 3
 
     def __post_init__(self) -> None:
-        for name in ("working_size", "inference_size"):
-            size = getattr(self, name)
-            if not 64 <= size <= 2048 and not (name == "inference_size" and size == 0):
-                raise ValueError(f"{name} must be in [64, 2048] px, got {size}")
+        if not 64 <= self.working_size <= 2048:
+            raise ValueError(f"working_size must be in [64, 2048] px, got {self.working_size}")
+        if self.inference_size and not 64 <= self.inference_size <= 2048:
+            raise ValueError(f"inference_size must be in [64, 2048] px, got {self.inference_size}")
         if self.width < 4 or self.width % 2:
             raise ValueError(f"width must be an even number >= 4, got {self.width}")
 
@@ -99,6 +99,11 @@ class RailMaskNet(nn.Module):
         """(h, w) the frame is resized to before padding: long side `long_side` or working_size."""
         scale = (long_side or self.config.working_size) / max(height, width)
         return max(1, round(height * scale)), max(1, round(width * scale))
+
+    @property
+    def proposal_size(self) -> int:
+        """Long side in px at which whole frames are proposed: inference_size, else working_size."""
+        return self.config.inference_size or self.config.working_size
 
     @property
     def bottom_pad_rows(self) -> int:
