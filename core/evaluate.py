@@ -25,13 +25,28 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from core.detect.localise import DENSITY_KERNELS, THRESHOLDS, check_kernel, check_threshold
-from core.metrics.localisation import Counts, GroundTruthMode, LocalisationCounter, f1
+from core.detect.localise import (
+    DENSITY_KERNELS,
+    THRESHOLDS,
+    check_kernel,
+    check_threshold,
+    localise,
+    localise_density,
+)
+from core.detect.pipeline import MaskSource
+from core.metrics.localisation import (
+    Counts,
+    GroundTruthMode,
+    LocalisationCounter,
+    f1,
+    false_regions,
+)
 from core.metrics.localisation import precision as precision_of
 from core.metrics.localisation import recall as recall_of
 from core.metrics.pixel import (
@@ -105,32 +120,63 @@ def _default_setting(detector: Any) -> tuple[int, float]:
     return check_kernel(k), check_threshold(t)
 
 
-def _score(detector: Any, sample: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Anomaly map and evaluation mask of one sample."""
-    if hasattr(detector, "score_sample"):
-        scores, mask = detector.score_sample(sample)
+@dataclass(frozen=True, slots=True)
+class _Scored:
+    """One evaluated image: its anomaly map, E, the detection mask and (frames) its density."""
+
+    sample: Any
+    scores: np.ndarray
+    eval_mask: np.ndarray
+    detection_mask: np.ndarray
+    density_of: Callable[[int], np.ndarray] | None = None
+
+    def localise(self, kernel: int, threshold: float):
+        if self.density_of is None:
+            return localise(self.scores, self.detection_mask, kernel, threshold)
+        return localise_density(self.density_of(kernel), kernel, threshold)
+
+
+def _score(detector: Any, sample: Any, mask_source: MaskSource = "given") -> _Scored:
+    """Anomaly map, evaluation mask E, detection mask and density of one sample.
+
+    E is the sample's own rail mask. The detection mask is where the detector looks: E itself,
+    or with ``mask_source="proposed"`` the rail-mask network's proposal, which also places the
+    crops of a full frame (what `core detect` does without ``--mask``). A frame scored in crops
+    carries its own density (`ScoreResult.density`: ρ at the crops' scale).
+    """
+    density_of = None
+    if mask_source == "proposed":
+        result = detector.score(sample.image, None)
+        scores, used = result.anomaly_map, result.rail_mask
+    elif hasattr(detector, "score_sample"):
+        scores, used = detector.score_sample(sample)
     else:
         result = detector.score(sample.image, sample.rail_mask)
-        scores, mask = result.anomaly_map, result.rail_mask
-    if sample.rail_mask is not None:
-        mask = sample.rail_mask
+        scores, used = result.anomaly_map, result.rail_mask
+    if not hasattr(detector, "score_sample") and getattr(result, "crop_maps", None) is not None:
+        density_of = result.density
+    mask = sample.rail_mask if sample.rail_mask is not None else used
     if mask is None:
         raise ValueError(f"image {sample.name!r} has no rail mask (NAME_mask.png)")
-    return scores, np.asarray(mask) != 0
+    exact = np.asarray(mask) != 0
+    detection = (np.asarray(used) != 0) if mask_source == "proposed" else exact
+    return _Scored(sample, scores, exact, detection, density_of)
 
 
-def _scored_samples(detector: Any, samples: Iterable[Any]):
-    """Yield (sample, anomaly map, evaluation mask) in order, batching same-size crops.
+def _scored_samples(detector: Any, samples: Iterable[Any], mask_source: MaskSource = "given"):
+    """Yield a `_Scored` per sample, in order.
 
     Crop-sized images with a rail mask go through the network `tiling.batch_size` at a time
     (one forward per batch instead of per image: ~5x faster on a GPU for 224 crops).
     """
-    batched = callable(getattr(detector, "score_crops", None)) and not hasattr(
-        detector, "score_sample"
+    batched = (
+        mask_source == "given"
+        and callable(getattr(detector, "score_crops", None))
+        and not hasattr(detector, "score_sample")
     )
     if not batched:
         for sample in samples:
-            yield (sample, *_score(detector, sample))
+            yield _score(detector, sample, mask_source)
         return
     limit = detector.tiling.batch_size
     pending: list[Any] = []
@@ -138,7 +184,8 @@ def _scored_samples(detector: Any, samples: Iterable[Any]):
     def flush():
         maps = detector.score_crops(np.stack([np.asarray(p.image) for p in pending]))
         for done, scores in zip(pending, maps, strict=True):
-            yield done, scores, np.asarray(done.rail_mask) != 0
+            mask = np.asarray(done.rail_mask) != 0
+            yield _Scored(done, scores, mask, mask)
         pending.clear()
 
     for sample in samples:
@@ -151,9 +198,39 @@ def _scored_samples(detector: Any, samples: Iterable[Any]):
         if batchable:
             pending.append(sample)
         else:
-            yield (sample, *_score(detector, sample))
+            yield _score(detector, sample)
     if pending:
         yield from flush()
+
+
+def mask_iou(proposed: np.ndarray, exact: np.ndarray) -> float | None:
+    """Intersection over union of two rail masks (bool (H, W)); None when both are empty."""
+    union = int(np.count_nonzero(proposed | exact))
+    return int(np.count_nonzero(proposed & exact)) / union if union else None
+
+
+def _region_summary(per_image: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """False alarms at the default setting counted in regions, as a whole frame shows them."""
+    clean = [r for r in per_image if not r["has_obstacle"]]
+    positive = [r for r in per_image if r["has_obstacle"]]
+
+    def mean(rows, key):
+        return float(np.mean([r[key] for r in rows])) if rows else None
+
+    def share(rows):
+        return float(np.mean([r["false_regions"] > 0 for r in rows])) if rows else None
+
+    return {
+        "false_per_image": mean(per_image, "false_regions"),
+        "false_per_clean_image": mean(clean, "false_regions"),
+        "false_per_positive_image": mean(positive, "false_regions"),
+        "clean_with_false": share(clean),
+        "positives_with_false": share(positive),
+        "positives_hit": (
+            float(np.mean([r["hit_region"] for r in positive])) if positive else None
+        ),
+        "max_false": int(max(r["false_regions"] for r in per_image)),
+    }
 
 
 def _none_if_nan(value: float | None) -> float | None:
@@ -171,6 +248,7 @@ def evaluate_samples(
     total: int | None = None,
     progress: Progress | None = None,
     on_scored: ScoredHook | None = None,
+    mask_source: MaskSource = "given",
 ) -> dict[str, Any]:
     """Evaluate a detector on samples; see the module docstring for the protocol.
 
@@ -190,10 +268,23 @@ def evaluate_samples(
         on_scored: on_scored(sample, anomaly_map, eval_mask) after each image is scored, for
             callers that need more from the maps than this report (`core.robustness`) without
             scoring every image a second time.
+        mask_source: "given": the detector looks inside each sample's own rail mask; "proposed":
+            inside the mask the rail-mask network proposes for the image (the app's default for
+            a photo without a mask), so a proposer's misses and spills count. Pixel metrics stay
+            over the sample's own mask E either way; needs a detector that can score an image
+            without a mask, and gt="flag".
 
     Returns:
-        The report dict (keys in `REQUIRED_KEYS` plus roc, f1_grid, per_image, counts_default, ...).
+        The report dict (keys in `REQUIRED_KEYS` plus roc, f1_grid, per_image, counts_default,
+        regions_default, ...).
     """
+    if mask_source not in ("given", "proposed"):
+        raise ValueError(f"mask_source must be 'given' or 'proposed', got {mask_source!r}")
+    if mask_source == "proposed" and (gt != "flag" or hasattr(detector, "score_sample")):
+        raise ValueError(
+            "mask_source='proposed' needs a detector that scores images (not precomputed maps) "
+            "and gt='flag' (the seed rule reads the exact rail mask)"
+        )
     k_default, theta_default = (
         _default_setting(detector)
         if default is None
@@ -207,13 +298,15 @@ def evaluate_samples(
     histogram = ScoreHistogram()
     per_image: list[dict[str, Any]] = []
     done = 0
-    for sample, scores, eval_mask in _scored_samples(detector, samples):
+    for scored in _scored_samples(detector, samples, mask_source):
+        sample, scores, eval_mask = scored.sample, scored.scores, scored.eval_mask
         if on_scored is not None:
             on_scored(sample, scores, eval_mask)
         obstacle = sample.obstacle_mask
         decision = counter.update(
             scores,
-            eval_mask,
+            scored.detection_mask,
+            density_of=scored.density_of,
             has_obstacle=bool(sample.has_obstacle),
             box=sample.box,
             obstacle_mask=obstacle,
@@ -223,16 +316,25 @@ def evaluate_samples(
             histogram.update(scores, np.asarray(obstacle) != 0, eval_mask)
         sweep = decision.sweeps[i_default]
         found = bool(decision.found[i_default, j_default])
-        per_image.append(
-            {
-                "name": sample.name,
-                "has_obstacle": positive,
-                "found": found,
-                "correct": bool(decision.correct[i_default, j_default]),
-                "max_density": float(sweep.max_density),
-                "centroid_xy": sweep.centroid_xy[j_default].tolist() if found else None,
-            }
-        )
+        box = sample.box if positive else None
+        regions = scored.localise(k_default, theta_default).regions
+        false = false_regions(regions, box)
+        record = {
+            "name": sample.name,
+            "has_obstacle": positive,
+            "found": found,
+            "correct": bool(decision.correct[i_default, j_default]),
+            "max_density": float(sweep.max_density),
+            "centroid_xy": sweep.centroid_xy[j_default].tolist() if found else None,
+            # Each connected region of ρ > θ is a box on the driver's screen.
+            "regions": len(regions),
+            "false_regions": len(false),
+            "hit_region": len(false) < len(regions),
+            "false_boxes": [list(r.box) for r in false],
+        }
+        if mask_source == "proposed":
+            record["mask_iou"] = mask_iou(scored.detection_mask, eval_mask)
+        per_image.append(record)
         done += 1
         if progress is not None:
             progress(done, total if total is not None else done)
@@ -287,10 +389,18 @@ def evaluate_samples(
             "obstacle": histogram.n_positive,
             "rail": histogram.n_negative,
         },
+        "regions_default": _region_summary(per_image),
+        "mask_source": mask_source,
+        "mask_iou": _mean_iou(per_image) if mask_source == "proposed" else None,
         "per_image": per_image,
         "weights": str(getattr(detector, "name", "") or ""),
         "data": "",
     }
+
+
+def _mean_iou(per_image: Sequence[dict[str, Any]]) -> float | None:
+    values = [r["mask_iou"] for r in per_image if r.get("mask_iou") is not None]
+    return float(np.mean(values)) if values else None
 
 
 def evaluate_folder(
@@ -302,10 +412,13 @@ def evaluate_folder(
     default: tuple[int, float] | None = None,
     gt: GroundTruthMode = "flag",
     progress: Progress | None = None,
+    mask_source: MaskSource = "given",
 ) -> dict[str, Any]:
     """Evaluate a detector on a folder-format set (NAME.png, NAME_mask.png, NAME.txt, ...).
 
-    See `evaluate_samples` for the arguments and the report.
+    See `evaluate_samples` for the arguments and the report. A folder of full frames (e.g.
+    ``python -m core data synth --obstacles 0.5``) is evaluated the way the app detects on a
+    photo: in crops along the track, inside the given or the proposed rail mask.
     """
     from core.data.folder import FolderDataset
 
@@ -323,6 +436,7 @@ def evaluate_folder(
         gt=gt,
         total=total,
         progress=progress,
+        mask_source=mask_source,
     )
     report["data"] = str(data_dir)
     index = _fishy_index(Path(data_dir))

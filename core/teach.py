@@ -298,7 +298,8 @@ def pipeline_steps(
         PipelineStep(
             f"Density rho (K = {density_kernel})",
             f"Mean of s inside the rail mask over a {density_kernel}x{density_kernel} box: "
-            "isolated stray pixels fade, compact blobs stay bright.",
+            "isolated stray pixels fade, compact blobs stay bright. On a full frame it is "
+            "taken in each crop at the crop's scale and the highest crop is kept.",
             viz.heatmap(localisation.density),
         ),
         PipelineStep(

@@ -350,11 +350,11 @@ def _detection_views(
     threshold: float,
     opacity: float,
 ) -> DetectionViews:
-    from core.detect.localise import localise
+    from core.detect.pipeline import localise_score
     from core.teach import pipeline_steps, shrink_to_width
 
     scored = score(weights, image, rail_mask)
-    found = localise(scored.anomaly_map, scored.rail_mask, density_kernel, threshold)
+    found = localise_score(scored, density_kernel, threshold)
     steps = pipeline_steps(
         image,
         scored.anomaly_map,

@@ -171,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
 
     from core import viz
     from core.cli.score import detector_from_args
-    from core.detect.localise import localise
+    from core.detect.pipeline import localise_score
     from core.io.images import write_text
 
     if args.repeats < 1:
@@ -189,23 +189,23 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     crop_score = detector.score(crop, crop_mask)
     k, theta = detector.default_kernel, detector.default_threshold
-    localise(crop_score.anomaly_map, crop_score.rail_mask, k, theta)
+    localise_score(crop_score, k, theta)
     first_s = time.perf_counter() - start
 
     def crop_detect(_: int) -> None:
         score = detector.score(crop, crop_mask)
-        localise(score.anomaly_map, score.rail_mask, k, theta)
+        localise_score(score, k, theta)
 
     crop_detect_s = _median_s(crop_detect, args.repeats)
 
-    def retune(anomaly, mask, image):
+    def retune(score, image):
         def step(i: int) -> None:
             kernel, threshold = SETTINGS[i % len(SETTINGS)]
-            viz.detection_overlay(image, localise(anomaly, mask, kernel, threshold))
+            viz.detection_overlay(image, localise_score(score, kernel, threshold))
 
         return step
 
-    crop_retune_s = _median_s(retune(crop_score.anomaly_map, crop_mask, crop), args.repeats)
+    crop_retune_s = _median_s(retune(crop_score, crop), args.repeats)
 
     frame, frame_mask, frame_source = _demo_frame(args.seed)
     rss_before_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -218,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
     tracemalloc.stop()
     rss_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     # Scores of an untrained net hover near 0.5, so θ = 0.3 floods the frame: the worst case.
-    frame_retune_s = _median_s(retune(frame_score.anomaly_map, frame_mask, frame), args.repeats)
+    frame_retune_s = _median_s(retune(frame_score, frame), args.repeats)
     propose_s, propose_size = _proposal_median_s(frame, args.proposer, args.repeats)
 
     figures = {

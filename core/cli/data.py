@@ -1,7 +1,7 @@
 """``python -m core data ...``: generate and convert datasets.
 
 Sub-commands:
-    synth    full world frames (NAME.png, NAME_mask.png, NAME.json)
+    synth    full world frames (NAME.png, NAME_mask.png, NAME.json; --obstacles: an evaluation set)
     crops    obstacle-free 224 rail crops: from the world (training positives) or from RailSem19
     fishy    FishyRails evaluation crops (obstacle crops + clean twins): world, or RailSem19 + VOC
     preview  a contact sheet of world scenes with their rail masks
@@ -23,6 +23,13 @@ def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
     return value
 
 
@@ -62,6 +69,15 @@ def register(subparsers) -> None:
     synth.add_argument("--seed", type=int, default=0)
     synth.add_argument("--size", type=_size, default=(1920, 1080), help="WxH, default 1920x1080")
     _add_world_style(synth)
+    synth.add_argument(
+        "--obstacles",
+        type=_fraction,
+        default=0.0,
+        metavar="FRACTION",
+        help="paste one obstacle on the main track of this fraction of the frames and write "
+        "NAME.txt / NAME_obstacle.png: a whole-frame evaluation set for `core evaluate` "
+        "(default 0: plain frames)",
+    )
     synth.set_defaults(func=run, action="synth")
 
     crops = sub.add_parser("crops", help="obstacle-free rail crops (world, or --railsem19 ROOT)")
@@ -173,7 +189,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.action == "synth":
         stats = synth.write_synth_frames(
-            args.out, args.n, args.seed, size=args.size, world_style=args.world_style
+            args.out,
+            args.n,
+            args.seed,
+            size=args.size,
+            world_style=args.world_style,
+            obstacle_fraction=args.obstacles,
         )
     elif args.action == "crops":
         if args.railsem19 is not None:

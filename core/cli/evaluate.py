@@ -2,7 +2,9 @@
 
 Prints a summary and writes the report JSON (keys in docs/DESIGN.md "Evaluation report"). With
 --scores DIR the anomaly maps are read from NAME_score.npy files instead of running a network, so
-maps from any implementation are judged by the same protocol.
+maps from any implementation are judged by the same protocol. A folder of full frames is scored in
+crops along the track; --propose detects inside the proposed rail mask, as the app does for a photo
+without one, and the summary counts false alarms in regions, the boxes a driver would see.
 """
 
 from __future__ import annotations
@@ -51,6 +53,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="flag",
         help="ground truth: NAME.txt flag and box (default) or the seed's K_d-dependent 0.3 rule",
     )
+    parser.add_argument(
+        "--propose",
+        action="store_true",
+        help="detect inside the rail mask the proposer draws for each image instead of "
+        "NAME_mask.png (as the app does for a photo without a mask); pixel metrics stay over "
+        "NAME_mask.png, and the report adds the proposal's IoU",
+    )
     parser.set_defaults(func=run)
 
 
@@ -84,6 +93,16 @@ def summary(report: dict) -> str:
         f"FN {counts['fn']} TN {counts['tn']})",
         f"best F1 {report['f1_best']:.4f} at K_d={report['k_best']} θ={report['theta_best']:.2f}",
     ]
+    regions = report.get("regions_default")
+    if regions:
+        lines.append(
+            f"regions at default: false alarms per image {_fmt(regions['false_per_image'])} "
+            f"(clean {_fmt(regions['false_per_clean_image'])}, most {regions['max_false']}); "
+            f"clean images with one {_fmt(regions['clean_with_false'])}; "
+            f"positives with a region on the obstacle {_fmt(regions['positives_hit'])}"
+        )
+    if report.get("mask_source") == "proposed":
+        lines.append(f"rail masks proposed: mean IoU {_fmt(report.get('mask_iou'))}")
     groups = report.get("by_obstacle", {}).get("group", {})
     if groups:
         found = ", ".join(f"{name} {c['found']}/{c['n']}" for name, c in groups.items())
@@ -97,6 +116,10 @@ def run(args: argparse.Namespace) -> int:
 
     if (args.k is None) != (args.theta is None):
         raise ValueError("give both --k and --theta, or neither (then the card's setting is used)")
+    if args.propose and args.scores is not None:
+        raise ValueError("--propose needs a detector to run; it does not work with --scores")
+    if args.propose and args.gt != "flag":
+        raise ValueError("--propose works with --gt flag (the seed rule reads NAME_mask.png)")
     if args.scores is not None:
         card = None
         name = ""
@@ -124,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
         default=default,
         gt=args.gt,
         progress=_progress_writer(args.progress),
+        mask_source="proposed" if args.propose else "given",
     )
     print(summary(report))
     if args.json is not None:

@@ -1,6 +1,7 @@
 """Dataset generators behind ``python -m core data synth|fishy|crops``.
 
-* `write_synth_frames`: full world frames with exact rail masks and a JSON record.
+* `write_synth_frames`: full world frames with exact rail masks and a JSON record; with an
+  obstacle fraction, a whole-frame evaluation set in the folder format.
 * `write_world_crops`: obstacle-free 224 rail crops along main and side tracks (training positives).
 * `write_fishy`: an evaluation set of 224 crops: n crops with a pasted obstacle and their n clean
   twins. Fast because nothing renders a full frame: the obstacle's place on the track is decided in
@@ -97,6 +98,10 @@ def write_synth_frames(
     *,
     size: tuple[int, int] = (1920, 1080),
     world_style: str = "train",
+    obstacle_fraction: float = 0.0,
+    bank=None,
+    min_obstacle_px: int = 100,
+    attempts: int = 6,
 ) -> dict[str, Any]:
     """Render `n` full world frames: NAME.png, NAME_mask.png (0/1) and NAME.json.
 
@@ -104,17 +109,48 @@ def write_synth_frames(
     seed-§1.3 crop boxes of the main track. Names are ``s000000``, ``s000001``, ...
     `world_style` is `sample_scene`'s ("train", or "heldout" for a held-out-style set).
 
+    With `obstacle_fraction` > 0 the folder is a whole-frame evaluation set in the folder format:
+    each frame, with that probability, gets one obstacle pasted on its main track (full-frame
+    FishyRails pasting, `fishy_frame`) and every frame gets NAME.txt (flag and the box of the
+    in-rail obstacle pixels, as FishyRails crops) and, with an obstacle, NAME_obstacle.png.
+    NAME_mask.png stays the obstacle-free rail mask. A paste with fewer than `min_obstacle_px`
+    in-rail pixels is retried `attempts` times; a frame where none succeeds stays clean (counted
+    in ``stats.json``). The scenes do not depend on `obstacle_fraction`: the pastes draw from a
+    generator of their own, seeded (seed, frame).
+
+    Args:
+        out_dir: output folder.
+        n: number of frames.
+        seed: the one seed.
+        size: (W, H) px.
+        world_style: "train" or "heldout".
+        obstacle_fraction: probability in [0, 1] that a frame gets an obstacle.
+        bank: the `ObstacleBank` pasted from (default `ObstacleBank.default(seed)`, as
+            ``core data fishy``).
+        min_obstacle_px: in-rail obstacle pixels a paste needs.
+        attempts: pasting tries per frame.
+
     Returns:
         The stats written to ``stats.json``.
     """
     from core.io.images import write_png
 
+    if not 0.0 <= obstacle_fraction <= 1.0:
+        raise ValueError(f"obstacle_fraction must be in [0, 1], got {obstacle_fraction}")
+    if min_obstacle_px < 1 or attempts < 1:
+        raise ValueError(
+            f"min_obstacle_px and attempts must be >= 1, got {min_obstacle_px}, {attempts}"
+        )
     sample_scene, render, rail_pairs = world_renderer()
     n, (width, height) = _check_n(n), _check_size(size)
     out = Path(out_dir)
     rng = np.random.default_rng(seed)
+    if obstacle_fraction > 0 and bank is None:
+        from core.world.obstacles import ObstacleBank
+
+        bank = ObstacleBank.default(int(seed), px_per_m=110.0)
     rail_fraction = []
-    n_crops = 0
+    n_crops = n_obstacles = n_missed = 0
     for i in range(n):
         name = f"s{i:06d}"
         spec = sample_scene(
@@ -123,13 +159,32 @@ def write_synth_frames(
         rendered = render(spec)
         pairs = rail_pairs(spec)
         boxes = crop_boxes_from_pairs(pairs, (width, height))
-        write_png(out / f"{name}.png", rendered.image)
-        write_png(out / f"{name}_mask.png", rendered.rail_mask.astype(np.uint8))
+        rail_mask = rendered.rail_mask.astype(np.uint8)
         record = {
             "scene": spec.to_json(),
             "pairs": _pairs_json(pairs),
             "crops": [b.to_json() for b in boxes],
         }
+        if obstacle_fraction > 0:
+            paste_rng = np.random.default_rng([int(seed), i])
+            fishy = None
+            if paste_rng.random() < obstacle_fraction:
+                fishy = _paste_on_frame(
+                    rendered.image, rail_mask, pairs, bank, paste_rng, min_obstacle_px, attempts
+                )
+                n_missed += fishy is None
+            image, obstacle, inside = rendered.image, None, None
+            if fishy is not None:
+                image = fishy.image
+                obstacle = (fishy.label == OBSTACLE_LABEL).astype(np.uint8)
+                inside = (obstacle > 0) & (rail_mask > 0)
+                record["obstacles"] = _obstacle_records(fishy)
+                n_obstacles += 1
+            box = None if inside is None else bbox(inside)
+            write_sample(out, Sample(name, image, rail_mask, obstacle, box is not None, box))
+        else:
+            write_png(out / f"{name}.png", rendered.image)
+            write_png(out / f"{name}_mask.png", rail_mask)
         _write_json(out / f"{name}.json", record)
         rail_fraction.append(float(rendered.rail_mask.mean()))
         n_crops += len(boxes)
@@ -142,8 +197,39 @@ def write_synth_frames(
         "mean_rail_fraction": float(np.mean(rail_fraction)),
         "main_track_crops": n_crops,
     }
+    if obstacle_fraction > 0:
+        stats |= {
+            "obstacle_fraction": float(obstacle_fraction),
+            "frames_with_obstacle": n_obstacles,
+            "pastes_failed": n_missed,
+            "min_obstacle_px": int(min_obstacle_px),
+        }
     _write_json(out / "stats.json", stats)
     return stats
+
+
+def _paste_on_frame(image, rail_mask, pairs, bank, rng, min_obstacle_px: int, attempts: int):
+    """`fishy_frame` until an obstacle covers `min_obstacle_px` rail pixels, else None."""
+    for _ in range(attempts):
+        fishy = fishy_frame(image, rail_mask, pairs, bank, rng)
+        if fishy is None:  # no candidate position on this frame's main track
+            return None
+        if int(((fishy.label == OBSTACLE_LABEL) & (rail_mask > 0)).sum()) >= min_obstacle_px:
+            return fishy
+    return None
+
+
+def _obstacle_records(fishy) -> list[dict[str, Any]]:
+    """JSON-ready records of a FishyFrame's pasted obstacles."""
+    return [
+        {
+            "category": p.category,
+            "box": list(p.box) if p.box else None,
+            "foot_xy": list(p.foot_xy),
+            "size_px": list(p.size_px),
+        }
+        for p in fishy.pasted
+    ]
 
 
 # -- training positives -----------------------------------------------------------------------
@@ -917,13 +1003,5 @@ def make_demo_frame(
         if fishy is not None:
             image, label = fishy.image, fishy.label
             box = bbox(label == OBSTACLE_LABEL)
-            record["obstacles"] = [
-                {
-                    "category": p.category,
-                    "box": list(p.box) if p.box else None,
-                    "foot_xy": list(p.foot_xy),
-                    "size_px": list(p.size_px),
-                }
-                for p in fishy.pasted
-            ]
+            record["obstacles"] = _obstacle_records(fishy)
     return DemoFrame(image, rail_mask, label, box, record)

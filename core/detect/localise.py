@@ -165,6 +165,14 @@ def density_map(
     return density
 
 
+def _check_density(density: np.ndarray) -> np.ndarray:
+    """ρ as C-contiguous float32 (H, W); the comparisons with θ are made in float32."""
+    arr = np.asarray(density)
+    if arr.ndim != 2:
+        raise ValueError(f"density must be (H, W), got shape {arr.shape}")
+    return np.ascontiguousarray(arr, dtype=np.float32)
+
+
 def _floor_mean(weighted_sum: float, total: float) -> int:
     return int(math.floor(weighted_sum / total + _CENTROID_EPS))
 
@@ -211,11 +219,30 @@ def localise(
     Raises:
         ValueError: shapes differ, values outside [0, 1] or NaN, K_d not odd, θ outside [0, 1).
     """
+    kernel = check_kernel(density_kernel)
+    return localise_density(density_map(anomaly_map, rail_mask, kernel), kernel, threshold)
+
+
+def localise_density(density: np.ndarray, density_kernel: int, threshold: float) -> Localisation:
+    """`localise` from a density ρ computed elsewhere: threshold θ, centroid, regions.
+
+    A full frame's ρ is assembled from its crops at the crops' own scale
+    (`core.detect.tiling.crop_density`), so the frame is judged as the crops the (K_d, θ) were
+    chosen on; this is the step both share.
+
+    Args:
+        density: (H, W) float32 ρ in [0, 1].
+        density_kernel: K_d that made ρ (odd px), recorded in the result.
+        threshold: θ in [0, 1); found = max ρ > θ, strictly.
+
+    Returns:
+        Localisation.
+    """
     import cv2
 
     theta = check_threshold(threshold)
     kernel = check_kernel(density_kernel)
-    density = density_map(anomaly_map, rail_mask, kernel)
+    density = _check_density(density)
     max_density = float(density.max()) if density.size else 0.0
     if not max_density > np.float32(theta):
         return Localisation(
@@ -291,11 +318,19 @@ def sweep_thresholds(
     Returns:
         ThresholdSweep.
     """
+    kernel = check_kernel(density_kernel)
+    return sweep_density(density_map(anomaly_map, rail_mask, kernel), kernel, thresholds)
+
+
+def sweep_density(
+    density: np.ndarray, density_kernel: int, thresholds: Sequence[float] = THRESHOLDS
+) -> ThresholdSweep:
+    """`sweep_thresholds` from a density ρ computed elsewhere (see `localise_density`)."""
     thetas = tuple(check_threshold(t) for t in thresholds)
     if not thetas:
         raise ValueError("thresholds must not be empty")
     kernel = check_kernel(density_kernel)
-    density = density_map(anomaly_map, rail_mask, kernel)
+    density = _check_density(density)
     max_density = float(density.max()) if density.size else 0.0
     found = np.asarray([max_density > np.float32(t) for t in thetas], dtype=bool)
     centroids = np.full((len(thetas), 2), -1, dtype=np.int64)

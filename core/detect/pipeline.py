@@ -3,7 +3,9 @@
 The anomaly map s is the network's softmax probability of "not railway" (channel 0), the paper's
 local score. `LocalDetector.score` handles the scale question (crop vs. full frame, see
 `core.detect.tiling`); `detect` adds the density / threshold / centroid step
-(`core.detect.localise`) with the card's default (K_d, θ) unless given.
+(`core.detect.localise`) with the card's default (K_d, θ) unless given. On a full frame the
+density is made in each crop at the crop's scale (`ScoreResult.density`), as on the crops the
+(K_d, θ) were chosen on; the averaged frame map s is what is shown and what pixel AUROC reads.
 
 Detectors are cached per process by weights name (`load_detector`) and never mutated per call: the
 (K_d, θ) of a call are arguments, not state, so one instance can serve every caller.
@@ -19,8 +21,21 @@ from typing import Any, Literal
 
 import numpy as np
 
-from core.detect.localise import Localisation, check_kernel, check_threshold, localise
-from core.detect.tiling import TilingConfig, crop_boxes_all_tracks, stitch_crops
+from core.detect.localise import (
+    Localisation,
+    check_kernel,
+    check_threshold,
+    density_map,
+    localise_density,
+)
+from core.detect.tiling import (
+    TilingConfig,
+    crop_boxes_all_tracks,
+    crop_density,
+    crop_masks,
+    paste_back,
+    score_boxes,
+)
 from core.io.weights import DEFAULT_DETECTOR
 
 Progress = Callable[[int, int], None]
@@ -43,6 +58,9 @@ class ScoreResult:
         crops: the crop boxes scored, frame px; [] when the image was scored whole.
         reconstruction: (H, W, 3) uint8, the obstacle-free reconstruction a global detector
             compared the image with (crop-sized images); None for local detectors and frames.
+        crop_maps: (len(crops), S, S) float32, each crop's own anomaly map at the network's
+            size S, which `density` localises on; None when the image was scored whole.
+        crop_masks: (len(crops), S, S) uint8 {0, 1}, `rail_mask` cut like the crops.
     """
 
     anomaly_map: np.ndarray = field(repr=False)
@@ -51,10 +69,25 @@ class ScoreResult:
     mask_source: MaskSource
     crops: list = field(default_factory=list)
     reconstruction: np.ndarray | None = field(default=None, repr=False)
+    crop_maps: np.ndarray | None = field(default=None, repr=False)
+    crop_masks: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def scored_whole(self) -> bool:
         return not self.crops
+
+    def density(self, density_kernel: int) -> np.ndarray:
+        """The density ρ detection thresholds: (H, W) float32 in [0, 1], K_d odd px.
+
+        A whole image: the K_d mean of s inside the rail mask (`density_map`). A frame scored in
+        crops: each crop's ρ at the crop's scale, the highest crop kept (`crop_density`), so that
+        the card's (K_d, θ), chosen on crops, mean the same on a frame.
+        """
+        if self.crop_maps is None or self.crop_masks is None:
+            return density_map(self.anomaly_map, self.rail_mask, density_kernel)
+        return crop_density(
+            self.crops, self.crop_maps, self.crop_masks, self.anomaly_map.shape, density_kernel
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -306,6 +339,14 @@ class LocalDetector:
             if progress is not None:
                 progress(1, 1)
             return anomaly, np.ones(shape, dtype=bool), []
+        anomaly, coverage, boxes, _ = self._score_frame(image, rail_mask, progress)
+        return anomaly, coverage, boxes
+
+    def _score_frame(
+        self, image: np.ndarray, rail_mask: np.ndarray | None, progress: Progress | None
+    ) -> tuple[np.ndarray, np.ndarray, list, np.ndarray]:
+        """A frame in crops along the track: (averaged map, coverage, boxes, crop maps)."""
+        shape = image.shape[:2]
         if rail_mask is None:
             raise ValueError(
                 f"a {shape[1]}x{shape[0]} frame is scored in crops along the track and needs a "
@@ -313,8 +354,9 @@ class LocalDetector:
             )
         mask = _check_mask(rail_mask, shape)
         boxes = crop_boxes_all_tracks(mask, self.tiling)
-        anomaly, coverage = stitch_crops(image, boxes, self.score_batch, self.tiling, progress)
-        return anomaly, coverage, boxes
+        maps = score_boxes(image, boxes, self.score_batch, self.tiling, progress)
+        anomaly, coverage = paste_back(boxes, maps, shape, "mean")
+        return anomaly, coverage, boxes, maps
 
     def score(
         self,
@@ -338,8 +380,12 @@ class LocalDetector:
         """
         image = _check_image(image)
         mask, source = self.rail_mask_for(image, rail_mask)
-        anomaly, coverage, boxes = self.anomaly_map(image, mask, progress)
-        return ScoreResult(anomaly, coverage, mask, source, boxes)
+        if self.is_crop_sized(image.shape):
+            anomaly, coverage, _ = self.anomaly_map(image, mask, progress)
+            return ScoreResult(anomaly, coverage, mask, source)
+        anomaly, coverage, boxes, maps = self._score_frame(image, mask, progress)
+        masks = crop_masks(mask, boxes, self.tiling.crop_out)
+        return ScoreResult(anomaly, coverage, mask, source, boxes, crop_maps=maps, crop_masks=masks)
 
     def rail_mask_for(
         self, image: np.ndarray, rail_mask: np.ndarray | None
@@ -361,7 +407,16 @@ class LocalDetector:
         """Localise on a ScoreResult (the cheap step a K_d / θ change reruns)."""
         k = self.default_kernel if density_kernel is None else density_kernel
         t = self.default_threshold if threshold is None else threshold
-        return localise(score.anomaly_map, score.rail_mask, k, t)
+        return localise_score(score, k, t)
+
+
+def localise_score(score: ScoreResult, density_kernel: int, threshold: float) -> Localisation:
+    """Density, threshold, centroid and regions of a scored image at (K_d, θ).
+
+    The density is `ScoreResult.density`: a frame's crops are localised at their own scale.
+    """
+    kernel = check_kernel(density_kernel)
+    return localise_density(score.density(kernel), kernel, threshold)
 
 
 @functools.lru_cache(maxsize=8)
@@ -404,6 +459,6 @@ def detect(
     k = detector.default_kernel if density_kernel is None else check_kernel(density_kernel)
     t = detector.default_threshold if threshold is None else check_threshold(threshold)
     score = detector.score(image, rail_mask, progress)
-    loc = localise(score.anomaly_map, score.rail_mask, k, t)
+    loc = localise_score(score, k, t)
     name = detector.name or (weights if isinstance(weights, str) else "")
     return DetectionResult(score, loc, k, t, str(name))

@@ -99,6 +99,105 @@ def crop_boxes_all_tracks(rail_mask: np.ndarray, config: TilingConfig | None = N
     return boxes
 
 
+def score_boxes(
+    image: np.ndarray,
+    boxes: list,
+    score_batch: BatchScorer,
+    config: TilingConfig | None = None,
+    progress: Progress | None = None,
+) -> np.ndarray:
+    """Score `boxes` of `image`, each cut and resized to `config.crop_out` px.
+
+    Args:
+        image: (H, W, 3) uint8 RGB frame.
+        boxes: crop boxes (CropBox or (l, t, r, b), exclusive); parts outside are padded as
+            `core.data.crops.cut_crop` does.
+        score_batch: the network, (B, S, S, 3) uint8 -> (B, S, S) float32 in [0, 1].
+        config: crop_out and batch_size.
+        progress: called as progress(done_crops, total_crops) after each batch.
+
+    Returns:
+        (len(boxes), S, S) float32 crop maps in [0, 1], S = `config.crop_out`.
+    """
+    from core.data.crops import cut_crop
+
+    config = config or TilingConfig()
+    plain = _plain_boxes(boxes)
+    side = config.crop_out
+    maps = []
+    for start in range(0, len(plain), config.batch_size):
+        chunk = plain[start : start + config.batch_size]
+        crops = np.stack([cut_crop(image, box, side) for box in chunk])
+        scored = np.asarray(score_batch(crops), dtype=np.float32)
+        if scored.shape != (len(chunk), side, side):
+            raise ValueError(
+                f"score_batch returned shape {scored.shape}, expected {len(chunk), side, side}"
+            )
+        maps.append(scored)
+        if progress is not None:
+            progress(min(start + config.batch_size, len(plain)), len(plain))
+    return np.concatenate(maps) if maps else np.zeros((0, side, side), np.float32)
+
+
+def crop_masks(rail_mask: np.ndarray, boxes: list, side: int) -> np.ndarray:
+    """The rail mask cut like the crops: (len(boxes), side, side) uint8 {0, 1}, nearest."""
+    from core.data.crops import cut_crop
+
+    plain = _plain_boxes(boxes)
+    if not plain:
+        return np.zeros((0, side, side), np.uint8)
+    return np.stack(
+        [(cut_crop(rail_mask, box, side, nearest=True) > 0).astype(np.uint8) for box in plain]
+    )
+
+
+def paste_back(
+    boxes: list, crop_maps: np.ndarray, shape: tuple[int, int], combine: str = "mean"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Resize crop maps back onto their boxes (bilinear) and combine where boxes overlap.
+
+    Args:
+        boxes: crop boxes, as scored.
+        crop_maps: (len(boxes), S, S) float32 in [0, 1].
+        shape: (H, W) of the frame.
+        combine: "mean" (average of the crops covering a pixel) or "max".
+
+    Returns:
+        (map (H, W) float32 in [0, 1], 0 where uncovered; coverage (H, W) bool).
+    """
+    import cv2
+
+    if combine not in ("mean", "max"):
+        raise ValueError(f"combine must be 'mean' or 'max', got {combine!r}")
+    plain = _plain_boxes(boxes)
+    if len(plain) != len(crop_maps):
+        raise ValueError(f"{len(plain)} boxes but {len(crop_maps)} crop maps")
+    height, width = shape
+    total = np.zeros((height, width), dtype=np.float32)
+    count = np.zeros((height, width), dtype=np.float32)
+    for (left, top, right, bottom), crop_map in zip(plain, crop_maps, strict=True):
+        x0, y0, x1, y1 = max(left, 0), max(top, 0), min(right, width), min(bottom, height)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        back = cv2.resize(
+            np.asarray(crop_map, dtype=np.float32),
+            (right - left, bottom - top),
+            interpolation=cv2.INTER_LINEAR,
+        )
+        piece = back[y0 - top : y1 - top, x0 - left : x1 - left]
+        target = total[y0:y1, x0:x1]
+        if combine == "mean":
+            target += piece
+        else:
+            np.maximum(target, piece, out=target)
+        count[y0:y1, x0:x1] += 1.0
+    coverage = count > 0
+    if combine == "mean":
+        np.divide(total, count, out=total, where=coverage)
+    np.clip(total, 0.0, 1.0, out=total)  # bilinear resizing stays in range; rounding may not
+    return total, coverage
+
+
 def stitch_crops(
     image: np.ndarray,
     boxes: list,
@@ -108,46 +207,56 @@ def stitch_crops(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Score `boxes` of `image` at `config.crop_out` px and average them back into a frame map.
 
-    Args:
-        image: (H, W, 3) uint8 RGB frame.
-        boxes: crop boxes (CropBox or (l, t, r, b), exclusive); parts outside are clipped.
-        score_batch: the network, (B, S, S, 3) uint8 -> (B, S, S) float32 in [0, 1].
-        config: crop_out and batch_size.
-        progress: called as progress(done_crops, total_crops) after each batch.
+    `score_boxes` then `paste_back(..., "mean")`; see those for the arguments.
 
     Returns:
         (anomaly_map (H, W) float32 in [0, 1], 0 where uncovered; coverage (H, W) bool).
     """
-    import cv2
+    maps = score_boxes(image, boxes, score_batch, config, progress)
+    return paste_back(boxes, maps, image.shape[:2], "mean")
 
-    from core.data.crops import cut_crop
 
-    config = config or TilingConfig()
-    height, width = image.shape[:2]
-    total = np.zeros((height, width), dtype=np.float32)
-    count = np.zeros((height, width), dtype=np.float32)
-    plain = [b.box if hasattr(b, "box") else tuple(int(v) for v in b) for b in boxes]
-    side = config.crop_out
-    for start in range(0, len(plain), config.batch_size):
-        chunk = plain[start : start + config.batch_size]
-        crops = np.stack([cut_crop(image, box, side) for box in chunk])
-        maps = np.asarray(score_batch(crops), dtype=np.float32)
-        if maps.shape != (len(chunk), side, side):
-            raise ValueError(
-                f"score_batch returned shape {maps.shape}, expected {len(chunk), side, side}"
-            )
-        for (left, top, right, bottom), crop_map in zip(chunk, maps, strict=True):
-            back = cv2.resize(
-                crop_map, (right - left, bottom - top), interpolation=cv2.INTER_LINEAR
-            )
-            x0, y0, x1, y1 = max(left, 0), max(top, 0), min(right, width), min(bottom, height)
-            if x1 <= x0 or y1 <= y0:
-                continue
-            total[y0:y1, x0:x1] += back[y0 - top : y1 - top, x0 - left : x1 - left]
-            count[y0:y1, x0:x1] += 1.0
-        if progress is not None:
-            progress(min(start + config.batch_size, len(plain)), len(plain))
-    coverage = count > 0
-    np.divide(total, count, out=total, where=coverage)
-    np.clip(total, 0.0, 1.0, out=total)  # bilinear resizing stays in range; rounding may not
-    return total, coverage
+def crop_density(
+    boxes: list,
+    crop_maps: np.ndarray,
+    masks: np.ndarray,
+    shape: tuple[int, int],
+    density_kernel: int,
+) -> np.ndarray:
+    """A frame's density ρ made at the crops' scale: each crop's ρ, the highest crop kept.
+
+    Each crop's ρ is the K_d x K_d mean of its own map inside its own rail mask, in crop px
+    (`core.detect.localise.density_map`), exactly as on an evaluation crop; the crop densities
+    are resized back onto their boxes and a frame pixel takes the highest. Why not the density of
+    the averaged frame map: the card's (K_d, θ) were chosen on 224 px crops, where K_d = 7 spans
+    a few centimetres of track whatever the distance, while in frame px it spans metres far away
+    and millimetres near the camera; and averaging overlapping crops dilutes an obstacle that only
+    one crop sees at the right scale (on 120 world frames of both styles with exact masks, 51 of
+    them with an obstacle, the averaged map found 20 obstacles at the default and the crops' own ρ
+    32, for 4 of 69 clean frames flagged instead of 2; docs/BENCHMARKS.md, "Whole frames").
+
+    Args:
+        boxes: crop boxes, as scored.
+        crop_maps: (B, S, S) float32 anomaly maps in [0, 1] of those crops.
+        masks: (B, S, S) {0, 1} rail masks of the crops (`crop_masks`).
+        shape: (H, W) of the frame.
+        density_kernel: K_d, odd, in crop px.
+
+    Returns:
+        (H, W) float32 ρ in [0, 1]; 0 where no crop reaches.
+    """
+    from core.detect.localise import check_kernel, density_map
+
+    kernel = check_kernel(density_kernel)
+    if len(masks) != len(crop_maps):
+        raise ValueError(f"{len(crop_maps)} crop maps but {len(masks)} crop masks")
+    densities = (
+        np.stack([density_map(m, e, kernel) for m, e in zip(crop_maps, masks, strict=True)])
+        if len(crop_maps)
+        else np.asarray(crop_maps, dtype=np.float32)
+    )
+    return paste_back(boxes, densities, shape, "max")[0]
+
+
+def _plain_boxes(boxes: list) -> list[tuple[int, int, int, int]]:
+    return [b.box if hasattr(b, "box") else tuple(int(v) for v in b) for b in boxes]

@@ -20,9 +20,9 @@ and needs NAME_obstacle.png.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -32,6 +32,7 @@ from core.detect.localise import (
     ThresholdSweep,
     check_kernel,
     density_map,
+    sweep_density,
     sweep_thresholds,
 )
 
@@ -89,6 +90,29 @@ def check_box(box: Sequence[int] | None) -> tuple[int, int, int, int] | None:
     if right <= left or bottom <= top:
         raise ValueError(f"box must have right > left and bottom > top (exclusive), got {values}")
     return values  # type: ignore[return-value]
+
+
+def centroid_in_box(centroid_xy: Sequence[int], box: Sequence[int] | None) -> bool:
+    """The paper's hit: the centroid (x, y) strictly inside box (l, t, r, b); False for no box."""
+    if box is None:
+        return False
+    left, top, right, bottom = check_box(box)
+    x, y = centroid_xy
+    return bool(left < x < right and top < y < bottom)
+
+
+def false_regions(regions: Sequence[Any], box: Sequence[int] | None) -> list[Any]:
+    """Detected regions whose centroid is not strictly inside the obstacle's box.
+
+    Args:
+        regions: `core.detect.localise.Region`-like objects with ``centroid_xy``.
+        box: the ground-truth (l, t, r, b), exclusive, or None for an obstacle-free image (then
+            every region is false).
+
+    Returns:
+        Those regions, in order: a whole frame's false alarms, as a driver would see them.
+    """
+    return [r for r in regions if not centroid_in_box(r.centroid_xy, box)]
 
 
 def decisions(
@@ -203,6 +227,7 @@ class LocalisationCounter:
         has_obstacle: bool,
         box: Sequence[int] | None,
         obstacle_mask: np.ndarray | None = None,
+        density_of: Callable[[int], np.ndarray] | None = None,
     ) -> ImageDecision:
         """Add one image and return its decisions.
 
@@ -212,6 +237,9 @@ class LocalisationCounter:
             has_obstacle: ground-truth flag (gt="flag").
             box: ground-truth (l, t, r, b), exclusive; None for negatives.
             obstacle_mask: (H, W) {0, 1}; required for flagged positives when gt="seed".
+            density_of: K_d -> (H, W) ρ, for an image whose density is not the K_d mean of
+                `anomaly_map` inside `rail_mask` (a frame localised in its crops,
+                `ScoreResult.density`); None: that mean.
         """
         if self.gt == "seed" and obstacle_mask is None and has_obstacle:
             raise ValueError("gt='seed' needs the obstacle mask (NAME_obstacle.png) of positives")
@@ -225,7 +253,10 @@ class LocalisationCounter:
                 positive, gt_box = seed_ground_truth(obstacle_mask, rail_mask, k)
             else:
                 positive, gt_box = bool(has_obstacle), check_box(box) if has_obstacle else None
-            sweep = sweep_thresholds(anomaly_map, rail_mask, k, self.thresholds)
+            if density_of is None:
+                sweep = sweep_thresholds(anomaly_map, rail_mask, k, self.thresholds)
+            else:
+                sweep = sweep_density(density_of(k), k, self.thresholds)
             found, correct = decisions(sweep, positive, gt_box)
             sweeps.append(sweep)
             truths.append(positive)

@@ -85,6 +85,117 @@ def test_report_has_the_design_keys_and_sane_values():
     assert report["weights"] == "oracle"
 
 
+def test_false_alarms_are_counted_in_regions_at_the_default():
+    class TwoStrays(OracleScores):
+        """neg0 fires in one place, neg1 in two, pos0 beside its obstacle as well as on it."""
+
+        def score_sample(self, sample):
+            scores, _ = super().score_sample(sample)
+            if sample.name == "neg1":
+                scores[2:10, 14:22] = scores[38:46, 26:34] = 0.8
+            if sample.name == "pos0":
+                scores[36:44, 14:22] = 0.8
+            return scores, None
+
+    report = evaluate_samples(TwoStrays(), make_samples())
+    per = {p["name"]: p for p in report["per_image"]}
+    assert [per[n]["false_regions"] for n in ("neg0", "neg1", "neg2")] == [1, 2, 0]
+    assert (per["pos0"]["regions"], per["pos0"]["false_regions"]) == (2, 1)
+    assert per["pos0"]["hit_region"] and per["pos1"]["false_regions"] == 0
+    left, top, right, bottom = per["pos0"]["false_boxes"][0]  # the stray at rows 36-44
+    assert left <= 18 < right and top <= 40 < bottom
+    regions = report["regions_default"]
+    assert regions["false_per_image"] == pytest.approx(4 / 6)
+    assert regions["false_per_clean_image"] == pytest.approx(1.0)
+    assert regions["false_per_positive_image"] == pytest.approx(1 / 3)
+    assert regions["clean_with_false"] == pytest.approx(2 / 3)
+    assert regions["positives_with_false"] == pytest.approx(1 / 3)
+    assert regions["positives_hit"] == 1.0 and regions["max_false"] == 2
+    assert report["mask_source"] == "given" and report["mask_iou"] is None
+
+
+class ProposingOracle:
+    """Scores red pixels 0.9; proposes only the upper 15 rows of the rail band as the mask."""
+
+    card = OracleScores.card
+    name = "proposing"
+
+    def score(self, image, rail_mask):
+        from types import SimpleNamespace
+
+        scores = np.where(image[..., 0] > 200, 0.9, 0.1).astype(np.float32)
+        if rail_mask is None:
+            rail_mask = np.zeros((SIZE, SIZE), np.uint8)
+            rail_mask[:15, 12:36] = 1
+        return SimpleNamespace(anomaly_map=scores, rail_mask=rail_mask)
+
+
+def _red_obstacles(samples):
+    for sample in samples:
+        if sample.obstacle_mask is not None:
+            sample.image[sample.obstacle_mask == 1, 0] = 250
+    return samples
+
+
+def test_proposed_masks_decide_detection_but_not_the_pixel_metrics():
+    given = evaluate_samples(ProposingOracle(), _red_obstacles(make_samples()))
+    proposed = evaluate_samples(
+        ProposingOracle(), _red_obstacles(make_samples()), mask_source="proposed"
+    )
+    assert given["counts_default"] == {"tp": 3, "fp": 0, "fn": 0, "tn": 3}
+    # Only pos0 (rows 6-14) lies inside the proposal; pos1 and pos2 are missed.
+    assert proposed["counts_default"] == {"tp": 1, "fp": 0, "fn": 2, "tn": 3}
+    assert proposed["regions_default"]["positives_hit"] == pytest.approx(1 / 3)
+    # Pixel metrics are over each sample's own rail mask in both modes.
+    assert given["auroc"] == proposed["auroc"] == pytest.approx(1.0)
+    assert given["pixels"] == proposed["pixels"]
+    assert proposed["mask_source"] == "proposed"
+    assert proposed["mask_iou"] == pytest.approx(15 / SIZE)
+    assert all(p["mask_iou"] == pytest.approx(15 / SIZE) for p in proposed["per_image"])
+
+
+def test_proposed_masks_need_a_detector_and_the_flag_rule():
+    with pytest.raises(ValueError, match="proposed"):
+        evaluate_samples(OracleScores(), make_samples(), mask_source="proposed")
+    with pytest.raises(ValueError, match="gt='flag'"):
+        evaluate_samples(ProposingOracle(), make_samples(), mask_source="proposed", gt="seed")
+    with pytest.raises(ValueError, match="mask_source"):
+        evaluate_samples(ProposingOracle(), make_samples(), mask_source="exact")
+
+
+def test_frames_are_judged_on_their_crops_density_as_detect_does():
+    import torch
+
+    from core.detect.pipeline import LocalDetector, detect
+
+    class RedIsAnomaly(torch.nn.Module):
+        def forward(self, x):
+            p = (x[:, 0] * 0.229 + 0.485).clamp(1e-6, 1 - 1e-6)
+            return torch.stack([torch.log(p), torch.log1p(-p)], dim=1)
+
+    height, width = 600, 800
+    rail = np.zeros((height, width), np.uint8)
+    rail[150:, 330:470] = 1
+    frames = []
+    for name, obstacle in (("clean", False), ("obstacle", True)):
+        image = np.full((height, width, 3), 40, np.uint8)
+        box = None
+        if obstacle:
+            image[400:440, 380:420, 0] = 255
+            box = (380, 400, 420, 440)
+        frames.append(Sample(name, image, rail, None, obstacle, box))
+    detector = LocalDetector(
+        RedIsAnomaly().eval(), {"localise": {"density_kernel": 7, "threshold": 0.5}}
+    )
+    report = evaluate_samples(detector, frames, kernels=(7,), thresholds=(0.5,))
+    assert report["counts_default"] == {"tp": 1, "fp": 0, "fn": 0, "tn": 1}
+    per = {p["name"]: p for p in report["per_image"]}
+    for frame in frames:
+        expected = detect(frame.image, frame.rail_mask, detector).localisation
+        assert per[frame.name]["max_density"] == pytest.approx(expected.max_density)
+        assert per[frame.name]["regions"] == len(expected.regions)
+
+
 def test_default_outside_the_grid_is_still_evaluated():
     report = evaluate_samples(
         OracleScores(), make_samples(), kernels=(7,), thresholds=(0.85,), default=(5, 0.45)

@@ -30,6 +30,17 @@ def test_bad_size_is_refused(capsys):
     assert "1920x1080" in capsys.readouterr().err
 
 
+def test_synth_with_obstacles_writes_a_frame_evaluation_set(world, tmp_path, capsys):
+    out = tmp_path / "frames"
+    args = ["data", "synth", "--out", str(out), "--n", "4", "--size", "640x360"]
+    assert main(args + ["--obstacles", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["frames_with_obstacle"] == 4
+    assert len(list(out.glob("s*_obstacle.png"))) == 4 and len(list(out.glob("s*.txt"))) == 4
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(args + ["--obstacles", "2"])
+    assert "must be in [0, 1]" in capsys.readouterr().err
+
+
 def test_fishy_and_crops_end_to_end(world, tmp_path, capsys):
     out = tmp_path / "fishy"
     rc = main(

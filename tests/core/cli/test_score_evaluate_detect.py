@@ -102,6 +102,22 @@ def test_evaluate_writes_the_report(tmp_path, weights, data_dir):
     assert lines[-1] == {"done": 6, "total": 6}
 
 
+def test_evaluate_with_proposed_masks(tmp_path, weights, data_dir, capsys):
+    # The shipped proposer draws each image's mask; the pixel metrics keep NAME_mask.png.
+    base = ["evaluate", "--weights", str(weights), "--data", str(data_dir), "--threads", "1"]
+    assert main(base + ["--json", str(tmp_path / "given.json")]) == 0
+    assert main(base + ["--propose", "--json", str(tmp_path / "proposed.json")]) == 0
+    assert "rail masks proposed: mean IoU" in capsys.readouterr().out
+    given = json.loads((tmp_path / "given.json").read_text())
+    proposed = json.loads((tmp_path / "proposed.json").read_text())
+    assert (given["mask_source"], proposed["mask_source"]) == ("given", "proposed")
+    assert given["pixels"] == proposed["pixels"]
+    assert 0.0 <= proposed["mask_iou"] <= 1.0 and given["mask_iou"] is None
+    assert all("false_regions" in p for p in proposed["per_image"])
+    assert main(base + ["--propose", "--scores", str(tmp_path)]) == 2
+    assert "--propose needs a detector" in capsys.readouterr().err
+
+
 def test_evaluate_reports_on_the_cards_own_grid(tmp_path, data_dir, fine_grid_weights):
     # The report's grid is the card's, so it holds the default; --thresholds still overrides it.
     base = ["evaluate", "--weights", str(fine_grid_weights), "--data", str(data_dir)]

@@ -118,6 +118,44 @@ def test_world_crops_and_synth_frames(world, tmp_path):
     assert (tmp_path / "frames" / "s000001_mask.png").exists()
 
 
+def test_synth_frames_with_obstacles_are_a_whole_frame_evaluation_set(world, tmp_path):
+    kwargs = {"seed": 2, "size": (640, 360)}
+    stats = synth.write_synth_frames(
+        tmp_path / "eval", 8, obstacle_fraction=0.5, bank=_bank(), **kwargs
+    )
+    synth.write_synth_frames(tmp_path / "plain", 8, **kwargs)
+    samples = list(FolderDataset(tmp_path / "eval"))
+    positives = [s for s in samples if s.has_obstacle]
+    assert len(samples) == 8 and 0 < len(positives) < 8
+    assert stats["frames_with_obstacle"] == len(positives) and stats["pastes_failed"] == 0
+    for sample in samples:
+        # The scene and its obstacle-free rail mask do not depend on the pastes.
+        plain = FolderDataset(tmp_path / "plain", require_labels=False)[int(sample.name[1:])]
+        np.testing.assert_array_equal(sample.rail_mask, plain.rail_mask)
+        record = json.loads((tmp_path / "eval" / f"{sample.name}.json").read_text())
+        if not sample.has_obstacle:
+            np.testing.assert_array_equal(sample.image, plain.image)
+            assert sample.obstacle_mask is None and sample.box is None
+            assert "obstacles" not in record
+            continue
+        in_rail = (sample.obstacle_mask > 0) & (sample.rail_mask > 0)
+        assert in_rail.sum() >= 100
+        ys, xs = np.nonzero(in_rail)  # the box of the in-rail obstacle pixels, as FishyRails
+        assert sample.box == (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+        changed = np.any(sample.image != plain.image, axis=2)
+        assert changed[sample.obstacle_mask > 0].mean() > 0.5 and not changed[:60].any()
+        assert [o["category"] for o in record["obstacles"]] == ["post"]
+
+
+def test_synth_frames_obstacle_fraction_is_checked(world, tmp_path):
+    with pytest.raises(ValueError, match="obstacle_fraction"):
+        synth.write_synth_frames(tmp_path, 1, 0, size=(320, 180), obstacle_fraction=1.5)
+    every = synth.write_synth_frames(
+        tmp_path / "all", 3, 0, size=(640, 360), obstacle_fraction=1.0, bank=_bank()
+    )
+    assert every["frames_with_obstacle"] == 3
+
+
 def test_synth_frames_of_the_heldout_style(tmp_path):  # the real world: the fake has no style
     stats = synth.write_synth_frames(
         tmp_path / "held", 1, seed=1, size=(320, 180), world_style="heldout"

@@ -6,6 +6,8 @@ from core.detect.localise import (
     THRESHOLDS,
     density_map,
     localise,
+    localise_density,
+    sweep_density,
     sweep_thresholds,
 )
 
@@ -138,3 +140,21 @@ def test_inputs_are_not_mutated():
     before = scores.copy()
     localise(scores, mask, 3, 0.2)
     np.testing.assert_array_equal(scores, before)
+
+
+def test_localising_a_given_density_is_the_second_half_of_localise():
+    rng = np.random.default_rng(3)
+    scores = rng.random((30, 40), dtype=np.float32) ** 4
+    scores[10:16, 20:27] = 0.95
+    mask = np.ones((30, 40), np.uint8)
+    whole = localise(scores, mask, 5, 0.6)
+    split = localise_density(density_map(scores, mask, 5), 5, 0.6)
+    assert split.found and split.regions == whole.regions
+    assert (split.centroid_xy, split.max_density) == (whole.centroid_xy, whole.max_density)
+    np.testing.assert_array_equal(split.thresholded, whole.thresholded)
+    a = sweep_thresholds(scores, mask, 5, (0.3, 0.6, 0.99))
+    b = sweep_density(density_map(scores, mask, 5), 5, (0.3, 0.6, 0.99))
+    np.testing.assert_array_equal(a.found, b.found)
+    np.testing.assert_array_equal(a.centroid_xy, b.centroid_xy)
+    with pytest.raises(ValueError, match="density must be"):
+        localise_density(np.zeros((2, 3, 4), np.float32), 5, 0.5)

@@ -57,6 +57,31 @@ def test_large_frame_is_tiled_along_the_track():
     assert (covered & (mask == 1)).mean() / mask.mean() > 0.95
 
 
+def test_a_frame_is_localised_in_its_crops_at_the_crops_scale():
+    from core.detect.localise import density_map
+    from core.detect.tiling import crop_density
+
+    height, width = 600, 800
+    image = red_image((height, width), 40)
+    mask = np.zeros((height, width), np.uint8)
+    mask[150:, 330:470] = 1
+    image[400:440, 380:420, 0] = 255  # an obstacle on the track
+    score = fake_detector().score(image, mask)
+    n = len(score.crops)
+    assert score.crop_maps.shape == score.crop_masks.shape == (n, 224, 224)
+    rho = score.density(3)
+    expected = crop_density(score.crops, score.crop_maps, score.crop_masks, (height, width), 3)
+    np.testing.assert_array_equal(rho, expected)
+    result = detect(image, mask, fake_detector())
+    np.testing.assert_array_equal(result.localisation.density, rho)
+    x, y = result.localisation.centroid_xy
+    assert result.localisation.found and 380 <= x < 420 and 400 <= y < 440
+    # A crop-sized image keeps the plain density of its map.
+    crop = fake_detector().score(image[:224, :224], mask[:224, :224])
+    assert crop.crop_maps is None
+    np.testing.assert_array_equal(crop.density(3), density_map(crop.anomaly_map, crop.rail_mask, 3))
+
+
 def test_missing_mask_is_proposed(monkeypatch):
     proposed = np.zeros((64, 64), np.uint8)
     proposed[:, 20:40] = 1

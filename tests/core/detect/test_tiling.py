@@ -2,7 +2,16 @@ import cv2
 import numpy as np
 import pytest
 
-from core.detect.tiling import TilingConfig, crop_boxes_all_tracks, stitch_crops
+from core.detect.localise import density_map
+from core.detect.tiling import (
+    TilingConfig,
+    crop_boxes_all_tracks,
+    crop_density,
+    crop_masks,
+    paste_back,
+    score_boxes,
+    stitch_crops,
+)
 
 H, W = 540, 960
 
@@ -110,3 +119,49 @@ def test_bad_scorer_output_is_refused():
     boxes = crop_boxes_all_tracks(mask)
     with pytest.raises(ValueError, match="score_batch"):
         stitch_crops(position_image(), boxes, lambda c: np.zeros((len(c), 10, 10), np.float32))
+
+
+def test_paste_back_averages_or_keeps_the_highest_where_crops_overlap():
+    boxes = [(0, 0, 10, 10), (5, 0, 15, 10)]
+    maps = np.stack([np.full((4, 4), 0.2, np.float32), np.full((4, 4), 0.8, np.float32)])
+    mean, coverage = paste_back(boxes, maps, (12, 20), "mean")
+    high, _ = paste_back(boxes, maps, (12, 20), "max")
+    assert coverage[:10, :15].all() and not coverage[10:].any() and not coverage[:, 15:].any()
+    np.testing.assert_allclose(mean[:10, [0, 7, 12]], [[0.2, 0.5, 0.8]] * 10, atol=1e-6)
+    np.testing.assert_allclose(high[:10, [0, 7, 12]], [[0.2, 0.8, 0.8]] * 10, atol=1e-6)
+    with pytest.raises(ValueError, match="combine"):
+        paste_back(boxes, maps, (12, 20), "median")
+    with pytest.raises(ValueError, match="2 boxes but 1"):
+        paste_back(boxes, maps[:1], (12, 20))
+
+
+def test_score_boxes_and_crop_masks_cut_each_box_at_the_network_size():
+    image, mask = position_image(), track_mask(W // 2, 150)
+    boxes = crop_boxes_all_tracks(mask)
+    maps = score_boxes(image, boxes, red_scorer, TilingConfig(batch_size=2))
+    masks = crop_masks(mask, boxes, 224)
+    assert maps.shape == masks.shape == (len(boxes), 224, 224) and maps.dtype == np.float32
+    assert set(np.unique(masks)) <= {0, 1} and all(m.any() for m in masks)
+    assert score_boxes(image, [], red_scorer).shape == (0, 224, 224)
+
+
+def test_crop_density_keeps_the_crop_that_sees_the_obstacle():
+    # Two crops at 1:1 scale overlap over an obstacle; the first scores it 1.0, the second,
+    # which sees it at its edge, 0.3. Averaging the maps first would leave 0.65 there.
+    boxes = [(0, 0, 224, 224), (100, 0, 324, 224)]
+    maps = np.zeros((2, 224, 224), np.float32)
+    maps[0, 100:110, 150:160] = 1.0
+    maps[1, 100:110, 50:60] = 0.3
+    masks = np.ones((2, 224, 224), np.uint8)
+    rho = crop_density(boxes, maps, masks, (224, 324), 7)
+    assert rho.shape == (224, 324) and rho.dtype == np.float32
+    assert rho.max() == pytest.approx(1.0) and rho[104, 154] == pytest.approx(1.0)
+    np.testing.assert_allclose(rho[:, :100], density_map(maps[0], masks[0], 7)[:, :100], atol=1e-6)
+    averaged, _ = paste_back(boxes, maps, (224, 324), "mean")
+    assert density_map(averaged, None, 7).max() == pytest.approx(0.65)
+    # Each crop's own rail mask counts: off-rail scores of a crop are ignored.
+    off_rail = masks.copy()
+    off_rail[0, 100:110, 150:160] = 0
+    assert crop_density(boxes, maps, off_rail, (224, 324), 7).max() < 0.5
+    with pytest.raises(ValueError, match="crop masks"):
+        crop_density(boxes, maps, masks[:1], (224, 324), 7)

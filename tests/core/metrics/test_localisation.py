@@ -1,12 +1,14 @@
 import numpy as np
 import pytest
 
-from core.detect.localise import sweep_thresholds
+from core.detect.localise import localise, sweep_thresholds
 from core.metrics.localisation import (
     Counts,
     LocalisationCounter,
+    centroid_in_box,
     decisions,
     f1,
+    false_regions,
     precision,
     rate_upper_bound,
     recall,
@@ -44,6 +46,25 @@ def test_centroid_must_be_strictly_inside_the_box():
     # exclusive right edge one past the centroid column: still inside
     assert decisions(sweep, True, (5, 5, 12, 12))[1][0]
     assert not decisions(sweep, True, (5, 5, 11, 12))[1][0]
+
+
+def test_centroid_in_box_is_the_same_strict_rule_as_decisions():
+    assert centroid_in_box((11, 11), (10, 10, 13, 13))
+    assert not centroid_in_box((11, 11), (11, 10, 13, 13))  # on the left edge
+    assert centroid_in_box((11, 11), (5, 5, 12, 12))  # exclusive right edge one past it
+    assert not centroid_in_box((11, 11), (5, 5, 11, 12))
+    assert not centroid_in_box((11, 11), None)
+
+
+def test_false_regions_counts_every_region_off_the_obstacle():
+    scores = blob((40, 60), (5, 5, 9, 9)) + blob((40, 60), (30, 20, 34, 24))
+    scores += blob((40, 60), (50, 30, 54, 34))
+    regions = localise(scores, None, 1, 0.5).regions
+    assert len(regions) == 3
+    assert false_regions(regions, None) == list(regions)  # obstacle-free: all three are false
+    false = false_regions(regions, (28, 18, 36, 26))  # one sits on the obstacle
+    assert [r.centroid_xy for r in false] == [(6, 6), (51, 31)]
+    assert false_regions((), (28, 18, 36, 26)) == []
 
 
 def test_counter_counts_tp_fp_fn_tn():
