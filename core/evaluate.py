@@ -27,7 +27,7 @@ import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -39,7 +39,6 @@ from core.detect.localise import (
     localise,
     localise_density,
 )
-from core.detect.pipeline import MaskSource
 from core.metrics.localisation import (
     Counts,
     GroundTruthMode,
@@ -59,6 +58,10 @@ from core.metrics.pixel import (
 )
 
 Progress = Callable[[int, int], None]
+# Where an evaluated detector looks: each sample's own rail mask, the proposal `core detect` uses
+# without a mask (P(rail) >= 0.5, gaps filled), or the seed's generous proposal (P(rail) >= 0.1).
+EvalMaskSource = Literal["given", "proposed", "generous"]
+PROPOSED_SOURCES = ("proposed", "generous")
 # on_scored(sample, anomaly map (H, W) float32, evaluation mask (H, W) bool), once per image.
 ScoredHook = Callable[[Any, np.ndarray, np.ndarray], None]
 REQUIRED_KEYS = (
@@ -136,17 +139,21 @@ class _Scored:
         return localise_density(self.density_of(kernel), kernel, threshold)
 
 
-def _score(detector: Any, sample: Any, mask_source: MaskSource = "given") -> _Scored:
+def _score(detector: Any, sample: Any, mask_source: EvalMaskSource = "given") -> _Scored:
     """Anomaly map, evaluation mask E, detection mask and density of one sample.
 
     E is the sample's own rail mask. The detection mask is where the detector looks: E itself,
     or with ``mask_source="proposed"`` the rail-mask network's proposal, which also places the
-    crops of a full frame (what `core detect` does without ``--mask``). A frame scored in crops
-    carries its own density (`ScoreResult.density`: ρ at the crops' scale).
+    crops of a full frame (what `core detect` does without ``--mask``; "generous": the seed's
+    generous proposal instead). A frame scored in crops carries its own density
+    (`ScoreResult.density`: ρ at the crops' scale).
     """
     density_of = None
     if mask_source == "proposed":
         result = detector.score(sample.image, None)
+        scores, used = result.anomaly_map, result.rail_mask
+    elif mask_source == "generous":
+        result = detector.score(sample.image, detector.propose(sample.image, generous=True))
         scores, used = result.anomaly_map, result.rail_mask
     elif hasattr(detector, "score_sample"):
         scores, used = detector.score_sample(sample)
@@ -159,11 +166,11 @@ def _score(detector: Any, sample: Any, mask_source: MaskSource = "given") -> _Sc
     if mask is None:
         raise ValueError(f"image {sample.name!r} has no rail mask (NAME_mask.png)")
     exact = np.asarray(mask) != 0
-    detection = (np.asarray(used) != 0) if mask_source == "proposed" else exact
+    detection = (np.asarray(used) != 0) if mask_source in PROPOSED_SOURCES else exact
     return _Scored(sample, scores, exact, detection, density_of)
 
 
-def _scored_samples(detector: Any, samples: Iterable[Any], mask_source: MaskSource = "given"):
+def _scored_samples(detector: Any, samples: Iterable[Any], mask_source: EvalMaskSource = "given"):
     """Yield a `_Scored` per sample, in order.
 
     Crop-sized images with a rail mask go through the network `tiling.batch_size` at a time
@@ -248,7 +255,7 @@ def evaluate_samples(
     total: int | None = None,
     progress: Progress | None = None,
     on_scored: ScoredHook | None = None,
-    mask_source: MaskSource = "given",
+    mask_source: EvalMaskSource = "given",
 ) -> dict[str, Any]:
     """Evaluate a detector on samples; see the module docstring for the protocol.
 
@@ -272,19 +279,24 @@ def evaluate_samples(
             inside the mask the rail-mask network proposes for the image (the app's default for
             a photo without a mask), so a proposer's misses and spills count. Pixel metrics stay
             over the sample's own mask E either way; needs a detector that can score an image
-            without a mask, and gt="flag".
+            without a mask, and gt="flag". "generous": inside the seed's generous proposal
+            (P(rail) >= 0.1; needs a detector with ``propose``), to compare the two.
 
     Returns:
         The report dict (keys in `REQUIRED_KEYS` plus roc, f1_grid, per_image, counts_default,
         regions_default, ...).
     """
-    if mask_source not in ("given", "proposed"):
-        raise ValueError(f"mask_source must be 'given' or 'proposed', got {mask_source!r}")
-    if mask_source == "proposed" and (gt != "flag" or hasattr(detector, "score_sample")):
+    if mask_source not in ("given", *PROPOSED_SOURCES):
         raise ValueError(
-            "mask_source='proposed' needs a detector that scores images (not precomputed maps) "
-            "and gt='flag' (the seed rule reads the exact rail mask)"
+            f"mask_source must be 'given', 'proposed' or 'generous', got {mask_source!r}"
         )
+    if mask_source in PROPOSED_SOURCES and (gt != "flag" or hasattr(detector, "score_sample")):
+        raise ValueError(
+            f"mask_source={mask_source!r} needs a detector that scores images (not precomputed "
+            "maps) and gt='flag' (the seed rule reads the exact rail mask)"
+        )
+    if mask_source == "generous" and not callable(getattr(detector, "propose", None)):
+        raise ValueError("mask_source='generous' needs a detector with propose(image, generous=)")
     k_default, theta_default = (
         _default_setting(detector)
         if default is None
@@ -332,7 +344,7 @@ def evaluate_samples(
             "hit_region": len(false) < len(regions),
             "false_boxes": [list(r.box) for r in false],
         }
-        if mask_source == "proposed":
+        if mask_source in PROPOSED_SOURCES:
             record["mask_iou"] = mask_iou(scored.detection_mask, eval_mask)
         per_image.append(record)
         done += 1
@@ -391,7 +403,7 @@ def evaluate_samples(
         },
         "regions_default": _region_summary(per_image),
         "mask_source": mask_source,
-        "mask_iou": _mean_iou(per_image) if mask_source == "proposed" else None,
+        "mask_iou": _mean_iou(per_image) if mask_source in PROPOSED_SOURCES else None,
         "per_image": per_image,
         "weights": str(getattr(detector, "name", "") or ""),
         "data": "",
@@ -412,7 +424,7 @@ def evaluate_folder(
     default: tuple[int, float] | None = None,
     gt: GroundTruthMode = "flag",
     progress: Progress | None = None,
-    mask_source: MaskSource = "given",
+    mask_source: EvalMaskSource = "given",
 ) -> dict[str, Any]:
     """Evaluate a detector on a folder-format set (NAME.png, NAME_mask.png, NAME.txt, ...).
 

@@ -642,7 +642,8 @@ def railmask_report(
     Returns:
         ``{"weights", "data", "seed", "n", "threshold", "descriptions", "corruptions": {name:
         {"iou": mean per-frame IoU, "iou_min", "iou_pooled" (intersection / union summed over
-        frames), "iou_generous" (mean per-frame IoU of the generous mask `detect` uses),
+        frames), "iou_generous" (mean per-frame IoU of the seed's generous mask; `detect` uses the
+        0.5 mask with its gaps filled, within 0.001 of "iou" on 120 frames),
         "n", "seconds"}}}``, IoUs in [0, 1].
 
     Raises:

@@ -3,7 +3,7 @@
 Measures, with the weights loaded: a K_d / θ change (localise + detection_overlay) on a 224 crop and
 on a 1920x1080 frame (median of repeats); the first detection on a 224 crop (score + localise) warm
 and cold (including the weights load); full-frame scoring time; the rail-mask proposal of that frame
-(`--proposer`, generous mode as `detect` uses it, warm, median); peak memory (process max RSS and
+(`--proposer`, the mask `detect` uses, warm, median); peak memory (process max RSS and
 the tracemalloc peak of numpy buffers during the full-frame score). Prints a table, writes JSON.
 
 With ``--train-step MODEL`` it times PatchClass training steps instead (random batches of
@@ -131,12 +131,13 @@ def _synthetic_frame(seed: int, width: int = 1920, height: int = 1080):
 
 
 def _proposal_median_s(frame, proposer: str, repeats: int) -> tuple[float, int]:
-    """(median seconds of a warm generous proposal of `frame`, long side the network ran at)."""
-    from core.detect.railmask import load_proposer, propose_rail_mask
+    """(median seconds of a warm proposal of `frame` as `detect` makes it, long side it ran at)."""
+    from core.detect.pipeline import propose_rail_mask
+    from core.detect.railmask import load_proposer
 
     model = load_proposer(str(proposer))  # load outside the timing, as the app keeps it cached
-    propose_rail_mask(frame, proposer, generous=True)  # warm-up
-    seconds = _median_s(lambda _: propose_rail_mask(frame, proposer, generous=True), repeats)
+    propose_rail_mask(frame, proposer)  # warm-up
+    seconds = _median_s(lambda _: propose_rail_mask(frame, proposer), repeats)
     return seconds, model.proposal_size
 
 

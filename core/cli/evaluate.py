@@ -55,10 +55,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--propose",
-        action="store_true",
+        nargs="?",
+        const="filled",
+        default=None,
+        choices=("filled", "generous"),
         help="detect inside the rail mask the proposer draws for each image instead of "
-        "NAME_mask.png (as the app does for a photo without a mask); pixel metrics stay over "
-        "NAME_mask.png, and the report adds the proposal's IoU",
+        "NAME_mask.png: 'filled' (the default) is the mask the app uses for a photo without one "
+        "(P(rail) >= 0.5, gaps filled), 'generous' the seed's (P(rail) >= 0.1); pixel metrics "
+        "stay over NAME_mask.png, and the report adds the proposal's IoU",
     )
     parser.set_defaults(func=run)
 
@@ -101,8 +105,9 @@ def summary(report: dict) -> str:
             f"clean images with one {_fmt(regions['clean_with_false'])}; "
             f"positives with a region on the obstacle {_fmt(regions['positives_hit'])}"
         )
-    if report.get("mask_source") == "proposed":
-        lines.append(f"rail masks proposed: mean IoU {_fmt(report.get('mask_iou'))}")
+    if report.get("mask_source") in ("proposed", "generous"):
+        mode = " (the seed's generous mode)" if report["mask_source"] == "generous" else ""
+        lines.append(f"rail masks proposed{mode}: mean IoU {_fmt(report.get('mask_iou'))}")
     groups = report.get("by_obstacle", {}).get("group", {})
     if groups:
         found = ", ".join(f"{name} {c['found']}/{c['n']}" for name, c in groups.items())
@@ -147,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         default=default,
         gt=args.gt,
         progress=_progress_writer(args.progress),
-        mask_source="proposed" if args.propose else "given",
+        mask_source={None: "given", "filled": "proposed", "generous": "generous"}[args.propose],
     )
     print(summary(report))
     if args.json is not None:

@@ -21,6 +21,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--threshold", type=float, default=0.5, help="P(rail) threshold in (0, 1) (default 0.5)"
     )
     parser.add_argument(
+        "--fill-gaps",
+        action="store_true",
+        help="close small gaps and fill holes (with the default threshold: the mask `core detect` "
+        "looks in when no --mask is given)",
+    )
+    parser.add_argument(
         "--generous",
         action="store_true",
         help="seed-style generous mask (P(rail) >= 0.1, gaps closed, holes filled)",
@@ -41,7 +47,9 @@ def run(args: argparse.Namespace) -> int:
 
     image = read_image(args.image)
     probability = rail_probability(image, args.weights)
-    mask = mask_from_probability(probability, args.threshold, generous=args.generous)
+    mask = mask_from_probability(
+        probability, args.threshold, fill_gaps=args.fill_gaps, generous=args.generous
+    )
     write_png(args.out, mask)
     if args.visualize:
         stem = args.out.with_suffix("")

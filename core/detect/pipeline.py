@@ -135,13 +135,18 @@ def _coverage_of_rail(score: ScoreResult) -> float:
 
 
 def propose_rail_mask(
-    image: np.ndarray, weights: str = "railmask", *, generous: bool = True
+    image: np.ndarray, weights: str = "railmask", *, generous: bool = False
 ) -> np.ndarray:
-    """Full-frame rail mask from the rail-mask network (lives in `core.detect.railmask`).
+    """The rail mask the detector looks in when none is given: P(rail) >= 0.5, gaps filled.
 
-    `generous` (default here, as the seed's proposer): low P(rail) threshold, gaps closed and holes
-    filled, because an obstacle on the track is not "rail" to the network but must stay inside the
-    mask for the detector to look at it.
+    Gaps are closed and holes filled because an obstacle on the track is not "rail" to the
+    network but must stay inside the mask for the detector to look at it. `generous` is the
+    seed's mode (P(rail) >= 0.1, gaps filled). It keeps a little more of each obstacle inside the
+    mask, but it spills past the track, and the detector flags the spill. On 60 + 60 fresh whole
+    frames (world and held-out style), unchanged and under three corruptions, the 0.5 mask gave
+    88 true detections and 14 false alarms at `local_rf21`'s default where the generous one gave
+    81 and 30; a region fell on the obstacle in 99 and 100 of 204 obstacle frames
+    (docs/BENCHMARKS.md, "The proposed mask the detector looks in").
 
     Returns:
         (H, W) uint8 {0, 1}.
@@ -149,7 +154,7 @@ def propose_rail_mask(
     from core.detect import railmask
 
     try:
-        return railmask.propose_rail_mask(image, weights=weights, generous=generous)
+        return railmask.propose_rail_mask(image, weights=weights, fill_gaps=True, generous=generous)
     except FileNotFoundError as err:
         raise FileNotFoundError(
             f"no rail mask was given and none can be proposed ({err}); give a rail mask"
@@ -393,10 +398,16 @@ class LocalDetector:
         """The given rail mask checked against the image, or one proposed: (mask, source)."""
         shape = image.shape[:2]
         if rail_mask is None:
-            # An adapted detector may name the proposer adapted with it (`core adapt --railmask`).
-            proposer = str((self.card or {}).get("proposer") or "railmask")
-            return _check_mask(propose_rail_mask(image, proposer), shape), "proposed"
+            return _check_mask(self.propose(image), shape), "proposed"
         return _check_mask(rail_mask, shape), "given"
+
+    def propose(self, image: np.ndarray, *, generous: bool = False) -> np.ndarray:
+        """The rail mask this detector looks in when none is given (`propose_rail_mask`).
+
+        An adapted detector may name the proposer adapted with it (`core adapt --railmask`).
+        """
+        proposer = str((self.card or {}).get("proposer") or "railmask")
+        return propose_rail_mask(image, proposer, generous=generous)
 
     def localise(
         self,

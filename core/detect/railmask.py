@@ -1,10 +1,12 @@
 """Propose a rail mask for a frame that has none (seed spec §9, with our own network).
 
 The local detector only looks inside a rail mask. When the user gives none, the rail-mask
-network (``railmask_unet``) segments every track in the frame. The seed's proposer is
-deliberately *generous* (rail wherever P(rail) >= 0.1) so that an obstacle standing on the track
-stays inside the mask; ``generous=True`` does the same and also closes small gaps and fills
-holes, because an obstacle the network does not call "rail" must still be looked at.
+network (``railmask_unet``) segments every track in the frame. ``fill_gaps=True`` closes small
+gaps and fills holes in the thresholded mask, because an obstacle on the track that the network
+does not call "rail" must still be looked at; that is the mask `core.detect.pipeline` detects in
+(P(rail) >= 0.5, gaps filled). The seed's proposer is *generous* as well (rail wherever
+P(rail) >= 0.1); ``generous=True`` is that mode with the gaps filled. It spills past the track,
+and the detector flags the spill (docs/BENCHMARKS.md, "The proposed mask the detector looks in").
 """
 
 from __future__ import annotations
@@ -56,9 +58,19 @@ def rail_probability(image: np.ndarray, weights: str | os.PathLike = "railmask")
 
 
 def mask_from_probability(
-    probability: np.ndarray, threshold: float = 0.5, *, generous: bool = False
+    probability: np.ndarray,
+    threshold: float = 0.5,
+    *,
+    fill_gaps: bool = False,
+    generous: bool = False,
 ) -> np.ndarray:
-    """Threshold P(rail); with `generous`, use min(threshold, 0.1), close gaps and fill holes.
+    """Threshold P(rail) at `threshold`; optionally close gaps and fill holes.
+
+    Args:
+        probability: (H, W) P(rail) in [0, 1].
+        threshold: P(rail) at or above which a pixel is rail, in (0, 1).
+        fill_gaps: close gaps of about 1 % of the frame's long side and fill enclosed holes.
+        generous: the seed's mode: threshold min(`threshold`, 0.1), and `fill_gaps`.
 
     Returns:
         (H, W) uint8 {0, 1}.
@@ -68,7 +80,7 @@ def mask_from_probability(
     if generous:
         threshold = min(threshold, GENEROUS_THRESHOLD)
     mask = (probability >= threshold).astype(np.uint8)
-    if generous and mask.any():
+    if (generous or fill_gaps) and mask.any():
         import cv2
         from scipy import ndimage
 
@@ -86,6 +98,7 @@ def propose_rail_mask(
     weights: str | os.PathLike = "railmask",
     threshold: float = 0.5,
     *,
+    fill_gaps: bool = False,
     generous: bool = False,
 ) -> np.ndarray:
     """Rail mask of every track in a frame (seed convention: rail heads and the area between).
@@ -96,10 +109,13 @@ def propose_rail_mask(
             resized back.
         weights: shipped name or ``.safetensors`` path of a ``railmask_unet``.
         threshold: P(rail) at or above which a pixel is rail.
-        generous: the seed's proposer mode (P(rail) >= 0.1) plus gap closing and hole filling,
-            so that obstacles on the track stay inside the mask.
+        fill_gaps: close small gaps and fill holes (`mask_from_probability`), so that an
+            obstacle the track encloses stays inside the mask.
+        generous: the seed's proposer mode (P(rail) >= 0.1), gaps filled.
 
     Returns:
         (H, W) uint8 {0, 1}.
     """
-    return mask_from_probability(rail_probability(image, weights), threshold, generous=generous)
+    return mask_from_probability(
+        rail_probability(image, weights), threshold, fill_gaps=fill_gaps, generous=generous
+    )

@@ -154,6 +154,30 @@ def test_proposed_masks_decide_detection_but_not_the_pixel_metrics():
     assert all(p["mask_iou"] == pytest.approx(15 / SIZE) for p in proposed["per_image"])
 
 
+class GenerousOracle(ProposingOracle):
+    """ProposingOracle whose generous proposal is the whole rail band and 4 columns beside it."""
+
+    def __init__(self):
+        self.asked = []
+
+    def propose(self, image, *, generous=False):
+        self.asked.append(generous)
+        mask = np.zeros((SIZE, SIZE), np.uint8)
+        mask[:, 12:40] = 1
+        return mask
+
+
+def test_generous_proposals_are_evaluated_through_the_detectors_propose():
+    detector = GenerousOracle()
+    report = evaluate_samples(detector, _red_obstacles(make_samples()), mask_source="generous")
+    assert detector.asked == [True] * 6
+    assert report["counts_default"] == {"tp": 3, "fp": 0, "fn": 0, "tn": 3}
+    assert report["mask_source"] == "generous"
+    assert report["mask_iou"] == pytest.approx(24 / 28)
+    with pytest.raises(ValueError, match="propose"):
+        evaluate_samples(ProposingOracle(), make_samples(), mask_source="generous")
+
+
 def test_proposed_masks_need_a_detector_and_the_flag_rule():
     with pytest.raises(ValueError, match="proposed"):
         evaluate_samples(OracleScores(), make_samples(), mask_source="proposed")

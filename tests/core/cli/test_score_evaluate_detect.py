@@ -114,6 +114,10 @@ def test_evaluate_with_proposed_masks(tmp_path, weights, data_dir, capsys):
     assert given["pixels"] == proposed["pixels"]
     assert 0.0 <= proposed["mask_iou"] <= 1.0 and given["mask_iou"] is None
     assert all("false_regions" in p for p in proposed["per_image"])
+    assert main(base + ["--propose", "generous", "--json", str(tmp_path / "generous.json")]) == 0
+    assert "rail masks proposed (the seed's generous mode): mean IoU" in capsys.readouterr().out
+    generous = json.loads((tmp_path / "generous.json").read_text())
+    assert generous["mask_source"] == "generous" and 0.0 <= generous["mask_iou"] <= 1.0
     assert main(base + ["--propose", "--scores", str(tmp_path)]) == 2
     assert "--propose needs a detector" in capsys.readouterr().err
 

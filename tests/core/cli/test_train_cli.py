@@ -173,6 +173,11 @@ def test_railmask_command_writes_a_binary_mask(tmp_path, monkeypatch):
     assert mask.shape == (45, 80) and set(np.unique(mask)) <= {0, 1}
     preview = read_label(tmp_path / "frame_mask_vis.png")
     assert np.array_equal(preview, mask * 255)
+    filled_out = tmp_path / "filled.png"
+    args[3] = str(filled_out)
+    assert main([*args, "--threshold", "0.3", "--fill-gaps"]) == 0
+    filled = read_label(filled_out)
+    assert (filled >= mask).all(), "closing and hole filling only add rail"
 
 
 @pytest.mark.slow

@@ -85,10 +85,41 @@ def test_a_frame_is_localised_in_its_crops_at_the_crops_scale():
 def test_missing_mask_is_proposed(monkeypatch):
     proposed = np.zeros((64, 64), np.uint8)
     proposed[:, 20:40] = 1
-    monkeypatch.setattr(pipeline, "propose_rail_mask", lambda image, weights="railmask": proposed)
+    monkeypatch.setattr(
+        pipeline, "propose_rail_mask", lambda image, weights="railmask", **kwargs: proposed
+    )
     score = fake_detector().score(red_image((64, 64)))
     assert score.mask_source == "proposed"
     np.testing.assert_array_equal(score.rail_mask, proposed)
+
+
+def _track_probability(shape=(64, 64)) -> np.ndarray:
+    """P(rail): a sure track (0.8) with an obstacle hole (0.05) and a 0.2 fringe beside it."""
+    probability = np.zeros(shape, np.float32)
+    probability[:, 20:40] = 0.8
+    probability[30:36, 26:34] = 0.05  # an obstacle the network does not call rail
+    probability[:, 40:44] = 0.2  # the uncertain fringe beside the track
+    return probability
+
+
+def test_detection_looks_inside_the_confident_track_with_its_holes_filled(monkeypatch):
+    from core.detect import railmask
+
+    asked = []
+
+    def fake_probability(image, weights="railmask"):
+        asked.append(weights)
+        return _track_probability(image.shape[:2])
+
+    monkeypatch.setattr(railmask, "rail_probability", fake_probability)
+    detector = fake_detector(proposer="my_line_railmask")
+    mask = detector.score(red_image((64, 64))).rail_mask
+    assert mask[30:36, 26:34].all(), "the obstacle the track encloses stays inside the mask"
+    assert not mask[:, 40:44].any(), "the P(rail) = 0.2 fringe is left out"
+    assert mask[:, 20:40].all() and mask.sum() == 64 * 20
+    generous = detector.propose(red_image((64, 64)), generous=True)
+    assert generous[:, 20:44].all(), "the seed's generous mode keeps the fringe"
+    assert asked == ["my_line_railmask", "my_line_railmask"]
 
 
 def test_detect_uses_card_defaults_and_reports_json():

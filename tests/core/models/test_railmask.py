@@ -91,5 +91,8 @@ def test_mask_from_probability_plain_and_generous():
     generous = mask_from_probability(probability, 0.5, generous=True)
     assert generous[18:22, 18:22].all()  # hole filled
     assert generous[0:3, 0:3].all()  # P(rail) = 0.2 >= 0.1
+    filled = mask_from_probability(probability, 0.5, fill_gaps=True)
+    assert filled[18:22, 18:22].all() and not filled[0:3, 0:3].any()  # threshold kept at 0.5
+    assert filled.sum() == 400
     with pytest.raises(ValueError, match="threshold"):
         mask_from_probability(probability, 1.5)
