@@ -275,8 +275,8 @@ def decode_mask(data: bytes, shape: tuple[int, int]) -> np.ndarray:
 
 @st.cache_data(max_entries=8, show_spinner="Proposing a rail mask...")
 def propose_mask(image: np.ndarray) -> np.ndarray:
-    """The rail-mask network's proposal for `image`: (H, W) uint8 {0, 1}."""
-    from core.detect.railmask import propose_rail_mask
+    """The rail-mask network's proposal for `image`, the mask `core detect` uses: (H, W) uint8."""
+    from core.detect.pipeline import propose_rail_mask
 
     return propose_rail_mask(image)
 

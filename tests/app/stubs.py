@@ -107,7 +107,7 @@ def fake_write_fishy(out_dir, n, seed, **_ignored):
         (out_dir / f"f{name}.txt").write_text("1 92 90 132 130\n")
 
 
-def fake_propose_rail_mask(image, weights="railmask"):
+def fake_propose_rail_mask(image, weights="railmask", **modes):
     height, width = image.shape[:2]
     mask = np.zeros((height, width), np.uint8)
     mask[height // 3 :, width // 4 : 3 * width // 4] = 1

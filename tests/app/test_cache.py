@@ -75,3 +75,21 @@ def test_a_global_detector_shares_the_pages_autoencoder(app_env):
     detector = cache.detector("patchdiff_test")
     assert detector.autoencoder is cache.autoencoder("ae_test")  # one copy per process
     assert cache.weights_version("patchdiff_test").endswith(cache.weights_version("ae_test"))
+
+
+def test_the_pages_propose_the_mask_detect_looks_in(app_env, monkeypatch):
+    # Detect and Label show the proposal for correction; it must be the mask `core detect`
+    # would use: P(rail) >= 0.5 with the track's holes filled, the uncertain fringe left out.
+    import numpy as np
+
+    from core.detect import railmask
+
+    probability = np.zeros((64, 64), np.float32)
+    probability[:, 20:40] = 0.8
+    probability[30:36, 26:34] = 0.05  # an obstacle the network does not call rail
+    probability[:, 40:44] = 0.2
+    monkeypatch.setattr(railmask, "rail_probability", lambda image, weights="railmask": probability)
+    mask = cache.propose_mask(np.zeros((64, 64, 3), np.uint8))
+    expected = np.zeros((64, 64), np.uint8)
+    expected[:, 20:40] = 1
+    np.testing.assert_array_equal(mask, expected)
