@@ -149,19 +149,19 @@ def _score(detector: Any, sample: Any, mask_source: EvalMaskSource = "given") ->
     (`ScoreResult.density`: ρ at the crops' scale).
     """
     density_of = None
-    if mask_source == "proposed":
-        result = detector.score(sample.image, None)
-        scores, used = result.anomaly_map, result.rail_mask
-    elif mask_source == "generous":
-        result = detector.score(sample.image, detector.propose(sample.image, generous=True))
-        scores, used = result.anomaly_map, result.rail_mask
-    elif hasattr(detector, "score_sample"):
+    if hasattr(detector, "score_sample"):  # precomputed maps; `evaluate_samples` refuses proposals
         scores, used = detector.score_sample(sample)
     else:
-        result = detector.score(sample.image, sample.rail_mask)
+        if mask_source == "proposed":
+            looked_in = None  # the detector proposes, as `core detect` does without a mask
+        elif mask_source == "generous":
+            looked_in = detector.propose(sample.image, generous=True)
+        else:
+            looked_in = sample.rail_mask
+        result = detector.score(sample.image, looked_in)
         scores, used = result.anomaly_map, result.rail_mask
-    if not hasattr(detector, "score_sample") and getattr(result, "crop_maps", None) is not None:
-        density_of = result.density
+        if getattr(result, "crop_maps", None) is not None:
+            density_of = result.density
     mask = sample.rail_mask if sample.rail_mask is not None else used
     if mask is None:
         raise ValueError(f"image {sample.name!r} has no rail mask (NAME_mask.png)")
@@ -233,9 +233,7 @@ def _region_summary(per_image: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "false_per_positive_image": mean(positive, "false_regions"),
         "clean_with_false": share(clean),
         "positives_with_false": share(positive),
-        "positives_hit": (
-            float(np.mean([r["hit_region"] for r in positive])) if positive else None
-        ),
+        "positives_hit": mean(positive, "hit_region"),
         "max_false": int(max(r["false_regions"] for r in per_image)),
     }
 
