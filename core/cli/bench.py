@@ -6,8 +6,9 @@ and cold (including the weights load); full-frame scoring time; the rail-mask pr
 (`--proposer`, the mask `detect` uses, warm, median); peak memory (process max RSS and
 the tracemalloc peak of numpy buffers during the full-frame score). Prints a table, writes JSON.
 
-With ``--train-step MODEL`` it times PatchClass training steps instead (random batches of
-``--batch-size`` x ``--sub-crop`` px at ``--precision``; `core.train.steps.time_patchclass_steps`).
+With ``--train-step MODEL`` it times training steps of that registry model instead, the step its
+recipes run (random batches of ``--batch-size`` x ``--sub-crop`` px at ``--precision``;
+`core.train.steps.time_train_steps`).
 """
 
 from __future__ import annotations
@@ -63,12 +64,12 @@ def run_train_steps(args: argparse.Namespace) -> int:
     import torch
 
     from core.io.images import write_text
-    from core.train.steps import time_patchclass_steps
+    from core.train.steps import time_train_steps
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     rows = [
-        time_patchclass_steps(
+        time_train_steps(
             args.train_step,
             batch_size=args.batch_size,
             side=side,
@@ -87,7 +88,8 @@ def run_train_steps(args: argparse.Namespace) -> int:
     print(f"training steps, {figures['threads']} torch threads, median of {args.repeats}")
     for row in rows:
         print(
-            f"  {row['model']} batch {row['batch_size']} x {row['side_px']} px, {row['precision']}:"
+            f"  {row['model']} ({row['step']} step) batch {row['batch_size']} x "
+            f"{row['side_px']} px, {row['precision']}:"
             f" {row['step_median_s'] * 1000:8.1f} ms/step, {row['images_per_s']:7.1f} images/s"
         )
     if args.json is not None:

@@ -4,7 +4,9 @@
 (``patchdiff_gan_hist``, ``ae_mse_error``). Each NAME.<ext> gives ``OUT/NAME_reconstruction.png``
 at the image's own size (sides padded to a multiple of 32 for the network and cropped back). With
 several ``--weights`` they go to ``OUT/WEIGHTS/NAME_reconstruction.png``, and ``--sheet`` puts the
-input and each reconstruction side by side, one row per image, in one PNG.
+input and each reconstruction side by side, one row per image, in one PNG. It prints each
+auto-encoder's mean |x - x̂| (RGB / 255) over the images, beside the same error of a flat field of
+each image's mean colour (what a reconstruction without any layout scores); ``--json`` keeps them.
 The auto-encoders learnt 224 px crops along the track; a whole frame is out of their scale, so
 images larger than ``--max-side`` are refused (cut crops first, e.g. ``python -m core data``).
 """
@@ -38,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="also write a side-by-side sheet here (.png, or .jpg for a smaller file)",
     )
+    parser.add_argument(
+        "--json", type=Path, default=None, help="write the reconstruction errors here"
+    )
     parser.add_argument("--input", required=True, type=Path, help="an image or a folder of images")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument(
@@ -52,7 +57,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from core.cli.score import input_images, set_threads
-    from core.detect.reconstruction import load_autoencoder, reconstruct_batch
+    from core.detect.reconstruction import (
+        flat_colour_l1,
+        load_autoencoder,
+        reconstruct_batch,
+        reconstruction_l1,
+    )
     from core.io.images import ImageError, read_image, write_png
 
     if args.max_side < 32:
@@ -65,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
     }
     failed = 0
     rows = []
+    errors: dict[str, list[float]] = {name: [] for name in autoencoders}
+    flat: list[float] = []
     for i, path in enumerate(images, start=1):
         try:
             image = read_image(path)
@@ -81,18 +93,53 @@ def run(args: argparse.Namespace) -> int:
             failed += 1
             continue
         row = [(path.stem, image)]
+        flat.append(flat_colour_l1(image))
         for name, loaded in autoencoders.items():
             reconstruction = reconstruct_batch(loaded.model, image[None], args.device)[0]
             folders[name].mkdir(parents=True, exist_ok=True)
             write_png(folders[name] / f"{path.stem}_reconstruction.png", reconstruction)
             row.append((name, reconstruction))
+            errors[name].append(reconstruction_l1(image, reconstruction))
         rows.append(row)
         print(f"[{i}/{len(images)}] {path.name}", file=sys.stderr)
     if args.sheet is not None and rows:
         _write_sheet(args.sheet, rows)
     names = ", ".join(str(loaded.card.get("name")) for loaded in autoencoders.values())
     print(f"wrote {len(rows)} reconstruction(s) each with {names} to {args.out}")
+    if rows:
+        _report_errors(args.json, errors, flat, autoencoders)
     return 1 if failed else 0
+
+
+def _report_errors(path: Path | None, errors, flat: list[float], autoencoders) -> None:
+    """Print (and with ``--json`` write) the mean reconstruction error of each auto-encoder."""
+    import json
+
+    import numpy as np
+
+    from core.io.images import write_text
+
+    flat_mean = float(np.mean(flat))
+    report = {
+        "images": len(flat),
+        "flat_colour_l1": flat_mean,
+        "autoencoders": {
+            name: {
+                "weights": str(autoencoders[name].card.get("name")),
+                "sha256": str(autoencoders[name].card.get("sha256")),
+                "l1": float(np.mean(values)),
+            }
+            for name, values in errors.items()
+        },
+    }
+    print(
+        f"mean |x - x̂| over {len(flat)} image(s), RGB / 255 (each image's mean colour: "
+        f"{flat_mean:.4f})"
+    )
+    for name, entry in report["autoencoders"].items():
+        print(f"  {name}: {entry['l1']:.4f}")
+    if path is not None:
+        write_text(path, json.dumps(report, indent=1) + "\n")
 
 
 def _write_sheet(path: Path, rows: list[list[tuple[str, object]]]) -> None:

@@ -98,6 +98,39 @@ def error_map(images: np.ndarray, reconstructions: np.ndarray, kind: ErrorKind) 
     return np.ascontiguousarray(scores.numpy(), dtype=np.float32)
 
 
+def reconstruction_l1(image: np.ndarray, reconstruction: np.ndarray) -> float:
+    """How far a reconstruction is from its input: mean |x - x̂| over pixels and RGB.
+
+    Args:
+        image: (H, W, 3) uint8, the input.
+        reconstruction: (H, W, 3) uint8, the auto-encoder's output for it.
+
+    Returns:
+        A float in [0, 1] (RGB / 255): 0 is a perfect copy.
+    """
+    x, y = _rgb(image), _rgb(reconstruction)
+    if x.shape != y.shape:
+        raise ValueError(f"need two images of one shape, got {x.shape} and {y.shape}")
+    return float(np.abs(x - y).mean() / 255.0)
+
+
+def flat_colour_l1(image: np.ndarray) -> float:
+    """`reconstruction_l1` of the image against its own mean colour, everywhere.
+
+    The bar a reconstruction must clear to carry any layout at all: an auto-encoder that only
+    reproduces each crop's average colour scores this (float in [0, 1], RGB / 255).
+    """
+    x = _rgb(image)
+    return float(np.abs(x - x.mean(axis=(0, 1))).mean() / 255.0)
+
+
+def _rgb(image: np.ndarray) -> np.ndarray:
+    x = np.asarray(image, dtype=np.float64)
+    if x.ndim != 3 or x.shape[2] != 3:
+        raise ValueError(f"an image must be (H, W, 3), got {x.shape}")
+    return x
+
+
 class _ReconstructingDetector(LocalDetector):
     """What both global detectors share: the auto-encoder, and `score` keeping its output."""
 
@@ -265,6 +298,32 @@ def autoencoder_name(card: dict[str, Any]) -> str | None:
     return str(name) if name else None
 
 
+def check_autoencoder_matches(card: dict[str, Any], where: str) -> None:
+    """Refuse a PatchDiff whose auto-encoder was replaced after it was trained.
+
+    PatchDiff learns what its auto-encoder's reconstructions look like; against another one
+    (retrained under the same name) its map means nothing. The card's ``autoencoder_sha256`` is
+    the digest of the weights it was trained against (cards without it are not checked).
+
+    Raises:
+        WeightsError: the auto-encoder's card now carries another sha256.
+        FileNotFoundError: the auto-encoder the card names is missing.
+    """
+    from core.io.weights import WeightsError, load_card
+
+    expected = card.get("autoencoder_sha256")
+    if not expected:
+        return
+    ae_name = str(card["autoencoder"])
+    found = str(load_card(ae_name).get("sha256", ""))
+    if found != expected:
+        raise WeightsError(
+            f"{where}: trained against {ae_name} {str(expected)[:12]}..., but {ae_name} is now "
+            f"{found[:12]}...; retrain it against these weights (python -m core train "
+            f"{card.get('recipe') or 'its recipe'})"
+        )
+
+
 def detector_from_weights(
     name_or_path: str | os.PathLike,
     *,
@@ -310,6 +369,7 @@ def detector_from_weights(
         )
     ae_name = autoencoder_name(card)
     if ae_name:
+        check_autoencoder_matches(card, text)
         if autoencoder is None:
             autoencoder = load_weights(ae_name, device=device).model
         return PatchDiffDetector(

@@ -629,6 +629,7 @@ def train_autoencoder(
         loss,
         discriminator=discriminator,
         discriminator_optimizer=discriminator_optimizer,
+        precision=train.precision,
     )
     batches = ReconstructionBatches(
         pools.images,
@@ -643,7 +644,7 @@ def train_autoencoder(
     description = {k: v for k, v in pools.description.items() if k not in ("negatives", "objects")}
     side = recipe.sampling.sub_crop
     card = _training_card(
-        {**description, "sub_crop": side}, result, train.batch_size, side, "float32"
+        {**description, "sub_crop": side}, result, train.batch_size, side, step.precision
     )
     card["segmentation_branch"] = "dropped (the seed's was never trained, w_seg = 0; spec §5.1 (a))"
     if options.evaluate:

@@ -159,7 +159,7 @@ class RailMaskStep(MaskedSegmentationStep):
         return metrics
 
 
-def time_patchclass_steps(
+def time_train_steps(
     model_name: str = "patchclass_k21",
     *,
     batch_size: int = 24,
@@ -169,45 +169,59 @@ def time_patchclass_steps(
     warmup: int = 2,
     seed: int = 0,
 ) -> dict[str, float | int | str]:
-    """Median wall time of one PatchClass training step (forward, masked CE, backward, SGD).
+    """Median wall time of one training step of a registry model, the step its recipes run.
 
-    The batch is random (uint8 images, random targets, every pixel in the loss), so the figure is
-    the network's cost alone; sampling and augmentation add ~5 % in a real run (`PatchBatches`).
-    Uses torch's current thread setting and leaves torch's global random state as it was.
+    Masked-CE nets (PatchClass, PatchDiff, the rail-mask proposer): forward, masked CE,
+    backward, the seed's SGD (`PatchClassStep`). The auto-encoder: forward, MSE, backward, AdamW
+    (`ReconstructionStep` with ``loss.mse = 1``, the ``ae_mse`` recipe's step). The batch is
+    random (uint8 images, random targets, every pixel in the loss), so the figure is the network's
+    cost alone; sampling and augmentation come on top in a real run. Uses torch's current thread
+    setting and leaves torch's global random state as it was.
 
     Returns:
-        model, batch_size, side_px, precision (resolved), repeats, step_median_s, step_min_s,
-        images_per_s.
+        model, step ("patchclass" or "reconstruction"), batch_size, side_px, precision (resolved),
+        repeats, step_median_s, step_min_s, images_per_s.
     """
     import statistics
     import time
 
     import numpy as np
 
+    from core.config import ReconstructionLossConfig
     from core.models import create_model
-    from core.train.data import SegmentationBatch
+    from core.models.autoencoder import AutoEncoder
+    from core.train.data import ReconstructionBatch, SegmentationBatch
 
     if batch_size < 1 or side < 8 or repeats < 1 or warmup < 0:
         raise ValueError("need batch_size >= 1, side >= 8, repeats >= 1 and warmup >= 0")
     rng = np.random.default_rng(seed)
-    batch = SegmentationBatch(
-        images=torch.from_numpy(rng.integers(0, 256, (batch_size, side, side, 3), dtype=np.uint8)),
-        target=torch.from_numpy(rng.integers(0, 2, (batch_size, side, side), dtype=np.uint8)),
-        loss_mask=torch.ones((batch_size, side, side), dtype=torch.bool),
-    )
+    images = torch.from_numpy(rng.integers(0, 256, (batch_size, side, side, 3), dtype=np.uint8))
+    targets = torch.from_numpy(rng.integers(0, 2, (batch_size, side, side), dtype=np.uint8))
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         model = create_model(model_name).train()
-    step = PatchClassStep(model, make_optimizer(model.parameters()), precision=precision)
-    times = []
-    for i in range(warmup + repeats):
-        start = time.perf_counter()
-        step(batch)
-        if i >= warmup:
-            times.append(time.perf_counter() - start)
+        if isinstance(model, AutoEncoder):
+            kind = "reconstruction"
+            optimizer = make_optimizer(model.parameters(), "adamw", lr=1e-3)
+            step = ReconstructionStep(
+                model, optimizer, ReconstructionLossConfig(mse=1.0), precision=precision
+            )
+            batch = ReconstructionBatch(images=images, rail_mask=targets)
+        else:
+            kind = "patchclass"
+            step = PatchClassStep(model, make_optimizer(model.parameters()), precision=precision)
+            loss_mask = torch.ones((batch_size, side, side), dtype=torch.bool)
+            batch = SegmentationBatch(images=images, target=targets, loss_mask=loss_mask)
+        times = []
+        for i in range(warmup + repeats):
+            start = time.perf_counter()
+            step(batch)
+            if i >= warmup:
+                times.append(time.perf_counter() - start)
     median = statistics.median(times)
     return {
         "model": model_name,
+        "step": kind,
         "batch_size": batch_size,
         "side_px": side,
         "precision": step.precision,
@@ -235,6 +249,8 @@ class ReconstructionStep:
         loss: a `core.config.ReconstructionLossConfig` (weights and GAN settings).
         discriminator: needed when ``loss.gan > 0``.
         discriminator_optimizer: its optimiser.
+        precision: "float32", "bfloat16" or "auto" (`resolve_precision`): bfloat16 autocast for the
+            networks' forward passes; every loss is computed on their outputs cast to float32.
 
     The histogram losses' pixel subsets come from torch's global generator, which the loop seeds
     and checkpoints, so a resumed run draws what an uninterrupted one would.
@@ -251,6 +267,7 @@ class ReconstructionStep:
         *,
         discriminator: nn.Module | None = None,
         discriminator_optimizer: torch.optim.Optimizer | None = None,
+        precision: str = "float32",
     ) -> None:
         if loss.gan > 0 and (discriminator is None or discriminator_optimizer is None):
             raise ValueError("a GAN loss needs a discriminator and its optimiser")
@@ -265,11 +282,20 @@ class ReconstructionStep:
         self.optimizer = optimizer
         self.discriminator_optimizer = discriminator_optimizer
         self.loss = loss
+        self.precision = resolve_precision(precision)
 
-    def _critic_input(self, image: torch.Tensor, rail_mask: torch.Tensor) -> torch.Tensor:
-        if not self.loss.conditional:
-            return image
-        return torch.cat([image, rail_mask[:, None].float()], dim=1)
+    def _forward(self, network: nn.Module, x: torch.Tensor) -> torch.Tensor:
+        """`network(x)` under the step's precision, returned as float32 for the losses."""
+        with torch.autocast(
+            x.device.type, dtype=torch.bfloat16, enabled=self.precision == "bfloat16"
+        ):
+            return network(x).float()
+
+    def _critic(self, image: torch.Tensor, rail_mask: torch.Tensor) -> torch.Tensor:
+        """The discriminator's logits for `image` (+ the rail mask when conditional)."""
+        if self.loss.conditional:
+            image = torch.cat([image, rail_mask[:, None].float()], dim=1)
+        return self._forward(self.discriminator, image)
 
     def __call__(self, batch) -> dict[str, float]:
         from core.losses.reconstruction import (
@@ -284,11 +310,11 @@ class ReconstructionStep:
         weights = self.loss
         x = preprocess(batch.images)
         target = batch.images.permute(0, 3, 1, 2).float() / 127.5 - 1.0  # [-1, 1], tanh space
-        output = self.autoencoder(x)
+        output = self._forward(self.autoencoder, x)
         metrics: dict[str, float] = {}
         if self.discriminator is not None:
-            real = self.discriminator(self._critic_input(target, batch.rail_mask))
-            fake = self.discriminator(self._critic_input(output.detach(), batch.rail_mask))
+            real = self._critic(target, batch.rail_mask)
+            fake = self._critic(output.detach(), batch.rail_mask)
             d_loss = weights.gan * discriminator_loss(real, fake, real_label=weights.real_label)
             self.discriminator_optimizer.zero_grad(set_to_none=True)
             d_loss.backward()
@@ -303,7 +329,7 @@ class ReconstructionStep:
         if weights.ssim:
             terms["ssim"] = weights.ssim * ssim_loss(output, target)
         if self.discriminator is not None:
-            fooled = self.discriminator(self._critic_input(output, batch.rail_mask))
+            fooled = self._critic(output, batch.rail_mask)
             terms["adv"] = weights.gan * generator_adversarial_loss(fooled)
         if weights.emd:
             terms["emd"] = weights.emd * emd_loss(

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import torch
 
 from core.__main__ import main
@@ -33,7 +34,33 @@ def test_reconstruct_writes_one_png_per_image_at_its_size(tmp_path, capsys):
     )
     assert sorted(p.name for p in out.iterdir()) == ["a_reconstruction.png", "b_reconstruction.png"]
     assert read_image(out / "b_reconstruction.png").shape == (100, 150, 3)
-    assert "wrote 2 reconstruction(s) each with ae_cli" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "wrote 2 reconstruction(s) each with ae_cli" in printed
+    assert "mean |x - x̂| over 2 image(s)" in printed and "pd_cli: " in printed
+
+
+def test_reconstruct_reports_each_autoencoders_error_against_the_flat_colour_bar(tmp_path):
+    import json
+
+    from core.detect.reconstruction import flat_colour_l1, reconstruction_l1
+
+    _tiny_autoencoder()
+    rng = np.random.default_rng(1)
+    images = tmp_path / "in"
+    images.mkdir()
+    pictures = [rng.integers(0, 256, (64, 64, 3), dtype=np.uint8) for _ in range(2)]
+    for name, picture in zip("ab", pictures, strict=True):
+        write_png(images / f"{name}.png", picture)
+    out, report = tmp_path / "out", tmp_path / "errors.json"
+    args = ["reconstruct", "--weights", "ae_cli", "--input", str(images), "--out", str(out)]
+    assert main([*args, "--json", str(report)]) == 0
+    figures = json.loads(report.read_text())
+    outputs = [read_image(out / f"{name}_reconstruction.png") for name in "ab"]
+    expected = np.mean([reconstruction_l1(p, r) for p, r in zip(pictures, outputs, strict=True)])
+    assert figures["images"] == 2
+    assert figures["autoencoders"]["ae_cli"]["l1"] == pytest.approx(expected)
+    flat = np.mean([flat_colour_l1(p) for p in pictures])
+    assert figures["flat_colour_l1"] == pytest.approx(flat)
 
 
 def test_reconstruct_refuses_frames_and_non_autoencoders(tmp_path, capsys):

@@ -13,10 +13,12 @@ from core.detect.reconstruction import (
     detector_card,
     detector_from_weights,
     error_map,
+    flat_colour_l1,
     load_autoencoder,
     reconstruct_batch,
+    reconstruction_l1,
 )
-from core.io.weights import save_weights, user_weights_dir
+from core.io.weights import WeightsError, save_weights, user_weights_dir
 from core.models import create_model, preprocess
 
 
@@ -177,3 +179,33 @@ def test_patchdiff_refuses_a_three_channel_network(tiny_global):
     ae, _ = tiny_global
     with pytest.raises(ValueError, match="6 input channels"):
         PatchDiffDetector(create_model("patchclass_k21").eval(), ae)
+
+
+def test_a_patchdiff_refuses_an_autoencoder_replaced_after_its_training(tiny_global):
+    ae, diff = tiny_global
+    folder = user_weights_dir()
+    trained_against = detector_card("ae_tiny_error")["sha256"]
+    card = {**detector_card("patchdiff_tiny"), "autoencoder_sha256": trained_against}
+    save_weights(diff, card, folder / "patchdiff_tiny.safetensors")
+    assert detector_from_weights("patchdiff_tiny").autoencoder is not None  # the same AE: fine
+    with torch.no_grad():  # "ae_tiny" retrained: same name, other weights
+        next(ae.parameters()).add_(1.0)
+    save_weights(ae, {"model": "autoencoder"}, folder / "ae_tiny.safetensors")
+    with pytest.raises(WeightsError, match=r"trained against ae_tiny .*retrain"):
+        detector_from_weights("patchdiff_tiny")
+    with pytest.raises(WeightsError, match="trained against"):
+        detector_from_weights("patchdiff_tiny", autoencoder=ae)  # a shared copy is checked too
+
+
+def test_reconstruction_l1_and_the_flat_colour_bar_are_hand_computable():
+    image = np.zeros((2, 2, 3), np.uint8)
+    image[0] = 255  # top row white, bottom row black: mean colour 127.5 everywhere
+    copy, inverse = image.copy(), 255 - image
+    assert reconstruction_l1(image, copy) == 0.0
+    assert reconstruction_l1(image, inverse) == 1.0
+    assert flat_colour_l1(image) == pytest.approx(0.5)
+    assert flat_colour_l1(np.full((3, 5, 3), 77, np.uint8)) == 0.0  # a flat image is its mean
+    with pytest.raises(ValueError, match="one shape"):
+        reconstruction_l1(image, image[:1])
+    with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
+        flat_colour_l1(image[..., 0])

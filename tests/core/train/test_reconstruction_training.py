@@ -30,7 +30,7 @@ def _batch(size: int = 32, n: int = 2) -> ReconstructionBatch:
     return ReconstructionBatch(torch.from_numpy(images), torch.from_numpy(rails))
 
 
-def _step(loss: ReconstructionLossConfig) -> ReconstructionStep:
+def _step(loss: ReconstructionLossConfig, precision: str = "float32") -> ReconstructionStep:
     torch.manual_seed(0)
     ae = create_model("autoencoder", width=4, code_channels=2)
     critic = create_model("discriminator", width=4) if loss.gan else None
@@ -42,6 +42,7 @@ def _step(loss: ReconstructionLossConfig) -> ReconstructionStep:
         discriminator_optimizer=None
         if critic is None
         else make_optimizer(critic.parameters(), "adamw", lr=1e-3),
+        precision=precision,
     )
 
 
@@ -83,6 +84,23 @@ def test_mse_steps_on_a_fixed_batch_reduce_the_loss():
     for _ in range(15):
         last = step(batch)["loss"]
     assert last < first
+
+
+def test_a_bfloat16_step_computes_the_float32_losses_to_bfloat16_accuracy():
+    # The losses are computed on float32 outputs, so the first step's terms (taken before any
+    # update, from the same initial weights) differ only by the forward pass's rounding.
+    loss = ReconstructionLossConfig(mse=1.0, ssim=1.0, gan=0.5, emd=1.0, mi=0.5, hist_bins=16)
+    full, half = _step(loss, "float32"), _step(loss, "bfloat16")
+    assert (full.precision, half.precision) == ("float32", "bfloat16")
+    expected, got = full(_batch()), half(_batch())
+    for name in ("mse", "ssim", "adv", "emd", "mi", "d_loss"):
+        assert np.isfinite(got[name]) and got[name] == pytest.approx(expected[name], rel=0.05)
+    assert all(p.dtype == torch.float32 for p in half.model.parameters())
+
+
+def test_a_step_refuses_an_unknown_precision():
+    with pytest.raises(ValueError, match="precision"):
+        _step(ReconstructionLossConfig(mse=1.0), "float16")
 
 
 def test_reconstruction_batches_are_deterministic_windows_with_rails(striped_pools):

@@ -82,17 +82,22 @@ def test_auto_precision_takes_bfloat16_only_where_native(monkeypatch, native, ex
     assert step.precision == expected
 
 
-def test_time_patchclass_steps_reports_the_resolved_precision_and_keeps_torch_rng():
-    from core.train.steps import time_patchclass_steps
+@pytest.mark.parametrize(
+    ("model", "side", "kind"),
+    [("patchclass_k13", 16, "patchclass"), ("autoencoder", 32, "reconstruction")],
+)
+def test_time_train_steps_runs_the_models_own_step_and_keeps_torch_rng(model, side, kind):
+    from core.train.steps import time_train_steps
 
     before = torch.random.get_rng_state()
-    row = time_patchclass_steps("patchclass_k13", batch_size=2, side=16, repeats=2, warmup=1)
+    row = time_train_steps(model, batch_size=2, side=side, repeats=2, warmup=1)
     assert torch.equal(before, torch.random.get_rng_state())
-    assert row["precision"] in ("float32", "bfloat16") and row["side_px"] == 16
+    assert row["step"] == kind and row["side_px"] == side
+    assert row["precision"] in ("float32", "bfloat16")
     assert 0 < row["step_min_s"] <= row["step_median_s"]
     assert row["images_per_s"] == pytest.approx(2 / row["step_median_s"])
     with pytest.raises(ValueError, match="repeats"):
-        time_patchclass_steps(repeats=0)
+        time_train_steps(repeats=0)
 
 
 def _distance(model, start) -> float:
