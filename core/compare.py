@@ -419,7 +419,14 @@ def build_comparison(
                     f"{image.shape}"
                 )
             label = PAPER_LABELS.get(autoencoder, "auto-encoder")
-            top.append(Panel(autoencoder, f"{label} reconstruction", "reconstruction", rebuilt))
+            top.append(
+                Panel(
+                    autoencoder,
+                    reconstruction_subtitle(label, image, rebuilt),
+                    "reconstruction",
+                    rebuilt,
+                )
+            )
         if patchdiff is not None:
             bottom.append(map_panel(patchdiff))
         else:
@@ -430,6 +437,18 @@ def build_comparison(
                 bottom.append(_placeholder("PatchDiff", f"none trained on {autoencoder} yet"))
     rows = (tuple(top), tuple(bottom))
     return Comparison(rows, localisations, density_kernel, threshold, plan.local)
+
+
+def reconstruction_subtitle(label: str, image: np.ndarray, reconstruction: np.ndarray) -> str:
+    """A reconstruction panel's caption: its mean |x - x̂| beside a flat field of the mean colour.
+
+    The flat field keeps no layout, so a reconstruction scoring above it shows nothing of the
+    scene (`core.detect.reconstruction.flat_colour_l1`); both are RGB / 255 in [0, 1].
+    """
+    from core.detect.reconstruction import flat_colour_l1, reconstruction_l1
+
+    error, flat = reconstruction_l1(image, reconstruction), flat_colour_l1(image)
+    return f"{label} reconstruction, error {error:.3f} (flat colour {flat:.3f})"
 
 
 def _lookup(values: Mapping[str, np.ndarray], name: str, what: str) -> np.ndarray:

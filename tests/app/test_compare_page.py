@@ -7,6 +7,7 @@ the `app_env` fixture (conftest) supplies the stub local weights and clears the 
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -51,7 +52,11 @@ def test_every_panel_is_shown_for_a_sample(global_weights):
     captions = _captions(at)
     # The grid (input, reconstruction; local map, PatchDiff map), then the swipe view.
     assert captions[0] == "Input: 224 x 224 px"
-    assert captions[1] == "ae_test: auto-encoder reconstruction"
+    # The caption states how far the reconstruction is from the input, beside the flat-colour bar.
+    assert re.fullmatch(
+        r"ae_test: auto-encoder reconstruction, error 0\.\d{3} \(flat colour 0\.\d{3}\)",
+        captions[1],
+    )
     assert captions[2].startswith("local_rf21: ")
     assert captions[3].startswith("patchdiff_test: ")
     assert captions[4].startswith("Left 50 %: the input; right: the ae_test reconstruction")

@@ -175,6 +175,7 @@ def test_build_comparison_lays_out_input_reconstructions_and_maps():
     assert found.found and found.density_kernel == 3 and found.threshold == 0.5
     assert found.centroid_xy == (24, 14)
     assert not views.localisations["local_rf21"].found
+    assert top[1].subtitle == compare.reconstruction_subtitle("MSE AE", image, top[1].image)
     assert bottom[1].subtitle == "1 region, peak 1.00"
     assert bottom[0].subtitle == "nothing above theta (peak 0.00)"
     # The detection is drawn: the yellow region box runs along the blob's edge.
@@ -333,3 +334,15 @@ def test_patchdiff_map_on_a_given_reconstruction_equals_scoring(patchdiff_weight
     np.testing.assert_array_equal(values, scored.anomaly_map)
     with pytest.raises(ValueError, match="not a PatchDiff"):
         compare.patchdiff_map(object(), image, rebuilt)
+
+
+def test_a_reconstruction_caption_states_its_error_and_the_flat_colour_bar():
+    image = np.zeros((4, 4, 3), np.uint8)
+    image[:2] = 200  # half 200, half 0: the flat field (mean 100) is 100 off everywhere
+    assert compare.reconstruction_subtitle("MSE AE", image, image) == (
+        "MSE AE reconstruction, error 0.000 (flat colour 0.392)"
+    )
+    dark = np.zeros_like(image)  # off by 200 on half the pixels: 100 / 255 on average
+    assert compare.reconstruction_subtitle("GAN AE", image, dark) == (
+        "GAN AE reconstruction, error 0.392 (flat colour 0.392)"
+    )
