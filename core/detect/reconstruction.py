@@ -106,12 +106,9 @@ def reconstruction_l1(image: np.ndarray, reconstruction: np.ndarray) -> float:
         reconstruction: (H, W, 3) uint8, the auto-encoder's output for it.
 
     Returns:
-        A float in [0, 1] (RGB / 255): 0 is a perfect copy.
+        A float in [0, 1] (RGB / 255): 0 is a perfect copy; the mean of `error_map`'s "abs" map.
     """
-    x, y = _rgb(image), _rgb(reconstruction)
-    if x.shape != y.shape:
-        raise ValueError(f"need two images of one shape, got {x.shape} and {y.shape}")
-    return float(np.abs(x - y).mean() / 255.0)
+    return float(error_map(_rgb(image)[None], _rgb(reconstruction)[None], "abs").mean())
 
 
 def flat_colour_l1(image: np.ndarray) -> float:

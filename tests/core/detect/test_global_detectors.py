@@ -205,7 +205,7 @@ def test_reconstruction_l1_and_the_flat_colour_bar_are_hand_computable():
     assert reconstruction_l1(image, inverse) == 1.0
     assert flat_colour_l1(image) == pytest.approx(0.5)
     assert flat_colour_l1(np.full((3, 5, 3), 77, np.uint8)) == 0.0  # a flat image is its mean
-    with pytest.raises(ValueError, match="one shape"):
+    with pytest.raises(ValueError, match="shapes differ"):
         reconstruction_l1(image, image[:1])
     with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
         flat_colour_l1(image[..., 0])
