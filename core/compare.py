@@ -391,6 +391,7 @@ def build_comparison(
         ValueError: a reconstruction or map of another size, or one missing.
     """
     from core.detect.localise import localise
+    from core.detect.reconstruction import flat_colour_l1
 
     image = _check_image(image)
     shape = image.shape[:2]
@@ -406,6 +407,7 @@ def build_comparison(
         return Panel(name, detection_summary(found), "map", panel)
 
     height, width = shape
+    flat = None  # the flat-colour bar of every reconstruction caption, computed once
     top = [Panel("Input", f"{width} x {height} px", "input", image)]
     bottom = [map_panel(plan.local) if plan.local else _placeholder("local", "no local weights")]
     for autoencoder, patchdiff in plan.columns():
@@ -419,14 +421,10 @@ def build_comparison(
                     f"{image.shape}"
                 )
             label = PAPER_LABELS.get(autoencoder, "auto-encoder")
-            top.append(
-                Panel(
-                    autoencoder,
-                    reconstruction_subtitle(label, image, rebuilt),
-                    "reconstruction",
-                    rebuilt,
-                )
-            )
+            if flat is None:
+                flat = flat_colour_l1(image)
+            caption = reconstruction_subtitle(label, image, rebuilt, flat)
+            top.append(Panel(autoencoder, caption, "reconstruction", rebuilt))
         if patchdiff is not None:
             bottom.append(map_panel(patchdiff))
         else:
@@ -439,15 +437,19 @@ def build_comparison(
     return Comparison(rows, localisations, density_kernel, threshold, plan.local)
 
 
-def reconstruction_subtitle(label: str, image: np.ndarray, reconstruction: np.ndarray) -> str:
+def reconstruction_subtitle(
+    label: str, image: np.ndarray, reconstruction: np.ndarray, flat: float | None = None
+) -> str:
     """A reconstruction panel's caption: its mean |x - x̂| beside a flat field of the mean colour.
 
     The flat field keeps no layout, so a reconstruction scoring above it shows nothing of the
-    scene (`core.detect.reconstruction.flat_colour_l1`); both are RGB / 255 in [0, 1].
+    scene; both are RGB / 255 in [0, 1]. `flat` is `flat_colour_l1(image)` when the caller has
+    it already (one image, several reconstructions), else it is computed here.
     """
     from core.detect.reconstruction import flat_colour_l1, reconstruction_l1
 
-    error, flat = reconstruction_l1(image, reconstruction), flat_colour_l1(image)
+    error = reconstruction_l1(image, reconstruction)
+    flat = flat_colour_l1(image) if flat is None else flat
     return f"{label} reconstruction, error {error:.3f} (flat colour {flat:.3f})"
 
 
