@@ -19,7 +19,7 @@ if picture is None:
     st.stop()
 
 st.subheader("2. Rail mask")
-edited = common.rail_mask_input(picture)
+edited = common.rail_mask_input(picture, local)
 if edited is None:
     st.stop()
 with st.expander("Check and correct the rail mask"):

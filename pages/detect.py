@@ -17,7 +17,7 @@ if picture is None:
     st.stop()
 
 st.subheader("2. Rail mask")
-edited = common.rail_mask_input(picture)
+edited = common.rail_mask_input(picture, weights)
 if edited is None:
     st.stop()
 with st.expander("Check and correct the rail mask", expanded=True):

@@ -13,7 +13,7 @@ st.subheader("1. Pick an image")
 picture = common.picture_input("teach")
 if picture is None:
     st.stop()
-rail_mask = teach.teach_rail_mask(picture)
+rail_mask = teach.teach_rail_mask(picture, weights)
 if rail_mask is None:
     st.stop()
 fields = teach.receptive_fields(names)

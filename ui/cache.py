@@ -274,11 +274,32 @@ def decode_mask(data: bytes, shape: tuple[int, int]) -> np.ndarray:
 
 
 @st.cache_data(max_entries=8, show_spinner="Proposing a rail mask...")
-def propose_mask(image: np.ndarray) -> np.ndarray:
-    """The rail-mask network's proposal for `image`, the mask `core detect` uses: (H, W) uint8."""
-    from core.detect.pipeline import propose_rail_mask
+def propose_mask(image: np.ndarray, proposer: str | None = None) -> np.ndarray:
+    """The rail mask `core detect` looks in for `image`: (H, W) uint8 {0, 1}.
 
-    return propose_rail_mask(image)
+    Args:
+        image: (H, W, 3) uint8 RGB.
+        proposer: rail-mask weights, name or path: the proposer a detector names
+            (`detector_proposer`); None is the shipped one.
+    """
+    from core.detect.pipeline import DEFAULT_PROPOSER, propose_rail_mask
+
+    return propose_rail_mask(image, proposer or DEFAULT_PROPOSER)
+
+
+def detector_proposer(weights: str | None) -> str:
+    """The proposer detector `weights` proposes with (`core.detect.pipeline.card_proposer`).
+
+    None (no detector on the page, e.g. Label) or an unreadable card: the shipped one.
+    """
+    from core.detect.pipeline import DEFAULT_PROPOSER, card_proposer
+
+    if weights is None:
+        return DEFAULT_PROPOSER
+    try:
+        return card_proposer(weight_card(weights))
+    except (FileNotFoundError, ValueError):
+        return DEFAULT_PROPOSER
 
 
 # ---------------------------------------------------------------------------------------------

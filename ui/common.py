@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import streamlit as st
 
+from core.detect.pipeline import DEFAULT_PROPOSER
 from ui import cache, state
 from ui.cache import SAMPLES, Picture
 
@@ -286,8 +287,13 @@ _MASK_SOURCES = {
 }
 
 
-def rail_mask_input(picture: Picture) -> state.EditedMask | None:
+def rail_mask_input(picture: Picture, weights: str | None = None) -> state.EditedMask | None:
     """Choose where the rail mask E comes from; returns the mask under correction.
+
+    Args:
+        picture: the image the mask is for.
+        weights: the page's detector. "Proposed" is the mask `core detect` would look in with
+            it: an adapted detector's own proposer where its card names one, else the shipped one.
 
     Returns:
         The session's `EditedMask` for this image and source, or None (reported already).
@@ -324,15 +330,18 @@ def rail_mask_input(picture: Picture) -> state.EditedMask | None:
         empty = np.zeros((height, width), dtype=np.uint8)
         return state.edited_mask(f"{picture.key}|draw", empty)
     if source == "proposed":
+        proposer = cache.detector_proposer(weights)
+        if proposer != DEFAULT_PROPOSER:
+            st.caption(f"Proposed by the rail-mask network adapted with {weights}: {proposer}")
         try:
-            proposal = cache.propose_mask(picture.image)
+            proposal = cache.propose_mask(picture.image, proposer)
         except ImportError as err:
             st.error(f"The rail-mask proposer is not installed yet ({err.name}).")
             return None
         except (ValueError, FileNotFoundError, KeyError, OSError) as err:
             st.error(f"Could not propose a rail mask: {err}. Upload or draw one instead.")
             return None
-        return state.edited_mask(f"{picture.key}|proposed", proposal)
+        return state.edited_mask(f"{picture.key}|proposed|{proposer}", proposal)
     uploaded = st.file_uploader(
         f"Rail mask PNG, exactly {width}x{height}, rail = white (or 1), elsewhere black (0)",
         type=["png"],

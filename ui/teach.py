@@ -43,12 +43,12 @@ def headline_metrics(card: dict[str, Any]) -> dict[str, float | str]:
     return found
 
 
-def teach_rail_mask(picture: Picture) -> np.ndarray | None:
-    """The world's exact mask for samples, the proposer's for uploads (None: reported)."""
+def teach_rail_mask(picture: Picture, weights: str) -> np.ndarray | None:
+    """The world's exact mask for samples, else the one `weights` proposes (None: reported)."""
     if picture.exact_mask is not None:
         return picture.exact_mask
     with common.user_errors("Could not propose a rail mask for this image"):
-        mask = cache.propose_mask(picture.image)
+        mask = cache.propose_mask(picture.image, cache.detector_proposer(weights))
     return mask if common.mask_is_usable(mask) else None
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import functools
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -134,8 +134,22 @@ def _coverage_of_rail(score: ScoreResult) -> float:
     return float((score.coverage & rail).sum() / n) if n else 0.0
 
 
+# The shipped rail-mask proposer; an adapted detector's card may name its own (`card_proposer`).
+DEFAULT_PROPOSER = "railmask"
+
+
+def card_proposer(card: Mapping[str, Any] | None) -> str:
+    """The rail-mask proposer a detector proposes its masks with: weights name or path.
+
+    An adapted detector's card names the proposer fine-tuned with it on the same line
+    (``proposer``, written by `core adapt --railmask` only where it beat the shipped one on the
+    held-out frames); every other detector uses the shipped `DEFAULT_PROPOSER`.
+    """
+    return str((card or {}).get("proposer") or DEFAULT_PROPOSER)
+
+
 def propose_rail_mask(
-    image: np.ndarray, weights: str = "railmask", *, generous: bool = False
+    image: np.ndarray, weights: str = DEFAULT_PROPOSER, *, generous: bool = False
 ) -> np.ndarray:
     """The rail mask the detector looks in when none is given: P(rail) >= 0.5, gaps filled.
 
@@ -373,8 +387,7 @@ class LocalDetector:
 
         Args:
             image: (H, W, 3) uint8 RGB.
-            rail_mask: (H, W) {0, 1}; None -> `propose_rail_mask(image)` with the card's
-                ``proposer`` (default "railmask").
+            rail_mask: (H, W) {0, 1}; None -> `propose_rail_mask` with `card_proposer(card)`.
             progress: progress(done, total) in crops (one step for a whole image).
 
         Returns:
@@ -406,8 +419,7 @@ class LocalDetector:
 
         An adapted detector may name the proposer adapted with it (`core adapt --railmask`).
         """
-        proposer = str((self.card or {}).get("proposer") or "railmask")
-        return propose_rail_mask(image, proposer, generous=generous)
+        return propose_rail_mask(image, card_proposer(self.card), generous=generous)
 
     def localise(
         self,

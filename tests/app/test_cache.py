@@ -93,3 +93,36 @@ def test_the_pages_propose_the_mask_detect_looks_in(app_env, monkeypatch):
     expected = np.zeros((64, 64), np.uint8)
     expected[:, 20:40] = 1
     np.testing.assert_array_equal(mask, expected)
+
+
+def test_detector_proposer_follows_the_card_and_falls_back_to_the_shipped_one(app_env, monkeypatch):
+    cards = {"adapted": {"proposer": "adapted_railmask"}, "plain": {"model": "patchclass_k21"}}
+
+    def weight_card(name):
+        if name not in cards:
+            raise FileNotFoundError(name)
+        return cards[name]
+
+    monkeypatch.setattr(cache, "weight_card", weight_card)
+    assert cache.detector_proposer("adapted") == "adapted_railmask"
+    assert cache.detector_proposer("plain") == "railmask"
+    assert cache.detector_proposer("gone") == "railmask"  # the page reports the missing weights
+    assert cache.detector_proposer(None) == "railmask"  # Label: no detector on the page
+
+
+def test_propose_mask_asks_the_given_proposer(app_env, monkeypatch):
+    import numpy as np
+
+    from core.detect import railmask
+
+    asked = []
+
+    def probability(image, weights="railmask"):
+        asked.append(weights)
+        return np.ones(image.shape[:2], np.float32)
+
+    monkeypatch.setattr(railmask, "rail_probability", probability)
+    image = np.zeros((32, 32, 3), np.uint8)
+    cache.propose_mask(image, "adapted_railmask")
+    cache.propose_mask(image)
+    assert asked == ["adapted_railmask", "railmask"]  # cached apart: the proposer is in the key

@@ -102,6 +102,19 @@ def _track_probability(shape=(64, 64)) -> np.ndarray:
     return probability
 
 
+@pytest.mark.parametrize(
+    ("card", "proposer"),
+    [
+        (None, "railmask"),
+        ({}, "railmask"),
+        ({"proposer": None}, "railmask"),
+        ({"proposer": "runs/line_railmask.safetensors"}, "runs/line_railmask.safetensors"),
+    ],
+)
+def test_card_proposer_is_the_adapted_one_where_the_card_names_it(card, proposer):
+    assert pipeline.card_proposer(card) == proposer
+
+
 def test_detection_looks_inside_the_confident_track_with_its_holes_filled(monkeypatch):
     from core.detect import railmask
 
