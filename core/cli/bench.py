@@ -9,6 +9,11 @@ the tracemalloc peak of numpy buffers during the full-frame score). Prints a tab
 With ``--train-step MODEL`` it times training steps of that registry model instead, the step its
 recipes run (random batches of ``--batch-size`` x ``--sub-crop`` px at ``--precision``;
 `core.train.steps.time_train_steps`).
+
+With ``--memorise N --data DIR`` it asks whether the auto-encoder can learn N crops by heart: the
+centre ``--sub-crop`` px of the first N images of a folder-format set, ``--steps`` steps of the
+``ae_mse`` step at ``--lr``, mean |x - x̂| every ``--every`` steps against the flat mean-colour
+bar (`core.train.steps.memorise_autoencoder`).
 """
 
 from __future__ import annotations
@@ -56,7 +61,70 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=("auto", "float32", "bfloat16"),
         help="training precision (auto: bfloat16 only where the CPU has it natively)",
     )
+    memorise = parser.add_argument_group("--memorise: can the auto-encoder learn a few crops?")
+    memorise.add_argument(
+        "--memorise", type=int, metavar="N", default=None, help="this many crops of --data"
+    )
+    memorise.add_argument(
+        "--data", type=Path, default=None, help="folder of crops (folder format or plain images)"
+    )
+    memorise.add_argument("--model", default="autoencoder", help="registry auto-encoder")
+    memorise.add_argument("--steps", type=int, default=600, help="optimiser steps")
+    memorise.add_argument("--lr", type=float, default=1e-3, help="AdamW learning rate")
+    memorise.add_argument("--every", type=int, default=100, help="measure every this many steps")
     parser.set_defaults(func=run)
+
+
+def run_memorise(args: argparse.Namespace) -> int:
+    """``--memorise``: the reconstruction error of the crops the auto-encoder trains on."""
+    import numpy as np
+    import torch
+
+    from core.data.folder import FolderDataset
+    from core.io.images import write_text
+    from core.train.steps import memorise_autoencoder
+
+    if args.data is None or args.memorise < 1:
+        raise ValueError("--memorise N needs N >= 1 and --data DIR")
+    side = args.sub_crop[0]
+    dataset = FolderDataset(args.data, require_mask=False, require_labels=False)
+    if len(dataset) < args.memorise:
+        raise ValueError(f"{args.data} has {len(dataset)} samples, fewer than --memorise")
+    crops = []
+    for index in range(args.memorise):
+        sample = dataset[index]
+        height, width = sample.image.shape[:2]
+        if min(height, width) < side:
+            raise ValueError(f"{sample.name} is {width}x{height}, under --sub-crop {side}")
+        top, left = (height - side) // 2, (width - side) // 2
+        crops.append(sample.image[top : top + side, left : left + side])
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+
+    def show(row: dict) -> None:
+        print(f"  step {row['step']:6d}  mean |x - x^| {row['l1']:.4f}  ({row['elapsed_s']:.0f} s)")
+
+    print(
+        f"{args.model} memorising {len(crops)} crops of {side} px, batch {args.batch_size}, "
+        f"lr {args.lr:g}, {torch.get_num_threads()} threads"
+    )
+    result = memorise_autoencoder(
+        np.stack(crops),
+        model_name=args.model,
+        steps=args.steps,
+        lr=args.lr,
+        batch_size=args.batch_size,
+        precision=args.precision,
+        every=args.every,
+        seed=args.seed,
+        on_measure=show,
+    )
+    result.update(data=str(args.data), threads=torch.get_num_threads())
+    print(f"  ({result['precision']}) the flat mean colour scores {result['flat_l1']:.4f}")
+    if args.json is not None:
+        write_text(args.json, json.dumps(result, indent=1) + "\n")
+        print(f"figures written to {args.json}")
+    return 0
 
 
 def run_train_steps(args: argparse.Namespace) -> int:
@@ -181,6 +249,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
     if args.train_step:
         return run_train_steps(args)
+    if args.memorise is not None:
+        return run_memorise(args)
     rng = np.random.default_rng(args.seed)
     crop = rng.integers(0, 256, (224, 224, 3), dtype=np.uint8)
     crop_mask = np.zeros((224, 224), np.uint8)

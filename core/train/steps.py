@@ -6,8 +6,10 @@ and ``step.optimizers``; nothing else about the method leaks into the loop.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -351,3 +353,101 @@ class ReconstructionStep:
             metrics.update({name: float(value) for name, value in terms.items()})
             metrics["l1_rgb"] = float((output - target).abs().mean()) / 2  # in [0, 1] RGB units
         return metrics
+
+
+def memorise_autoencoder(
+    images: np.ndarray,
+    *,
+    model_name: str = "autoencoder",
+    steps: int = 600,
+    lr: float = 1e-3,
+    batch_size: int = 8,
+    precision: str = "auto",
+    every: int = 100,
+    seed: int = 0,
+    on_measure: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Can a fresh auto-encoder memorise a handful of crops? The "overfit a few" check.
+
+    Trains registry model `model_name` from its seeded init with the ``ae_mse`` recipe's step
+    (`ReconstructionStep`, MSE, AdamW at `lr`) on exactly `images`: no augmentation, no windows,
+    each batch the next `batch_size` images of a reshuffled cycle. Every `every` steps it
+    measures the mean |x - x̂| of all the images' reconstructions in eval mode (BN running
+    statistics, as a shipped network runs), beside the flat mean-colour bar (`flat_colour_l1`).
+    A set-up whose optimisation works goes well below the bar on the very crops it trains on; one
+    that hovers at it after hundreds of steps is limited by its optimisation, not by its data or
+    its augmentation. Leaves torch's global random state as it was.
+
+    Args:
+        images: (N, s, s, 3) uint8 crops, s a multiple of 32.
+        model_name: a registry auto-encoder (default the seed's, spec §5.1).
+        steps: optimiser steps.
+        lr: AdamW learning rate (the ``ae_mse`` recipe's is 1e-3).
+        batch_size: images per step.
+        precision: "float32", "bfloat16" or "auto" (`resolve_precision`).
+        every: measure the reconstructions every this many steps (and after the last).
+        seed: the network's init and the batch order.
+        on_measure: called with each history row as it is measured (a long run shows progress).
+
+    Returns:
+        model, images (N), side_px, batch_size, lr, precision (resolved), steps, flat_l1 (mean
+        over the images), history [{step, l1, elapsed_s}] with l1 in [0, 1] (RGB / 255).
+    """
+    import time
+
+    from core.config import ReconstructionLossConfig
+    from core.detect.reconstruction import flat_colour_l1, reconstruct_batch, reconstruction_l1
+    from core.models import create_model
+    from core.train.data import ReconstructionBatch
+
+    crops = np.asarray(images)
+    if crops.ndim != 4 or crops.shape[3] != 3 or crops.dtype != np.uint8 or len(crops) == 0:
+        raise ValueError(f"images must be (N, s, s, 3) uint8 with N >= 1, got {crops.shape}")
+    if steps < 1 or every < 1 or batch_size < 1 or lr <= 0:
+        raise ValueError("need steps, every and batch_size >= 1 and lr > 0")
+    rails = torch.zeros(crops.shape[:3], dtype=torch.uint8)  # the MSE step does not read them
+    rng = np.random.default_rng(seed)
+    order: list[int] = []
+
+    def next_batch() -> ReconstructionBatch:
+        while len(order) < batch_size:
+            order.extend(rng.permutation(len(crops)).tolist())
+        chosen = [order.pop(0) for _ in range(batch_size)]
+        return ReconstructionBatch(images=torch.from_numpy(crops[chosen]), rail_mask=rails[chosen])
+
+    def mean_l1(model: nn.Module) -> float:
+        model.eval()
+        rebuilt = reconstruct_batch(model, crops, "cpu")
+        model.train()
+        pairs = zip(crops, rebuilt, strict=True)
+        return float(np.mean([reconstruction_l1(x, x_hat) for x, x_hat in pairs]))
+
+    history = []
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = create_model(model_name).train()
+        step = ReconstructionStep(
+            model,
+            make_optimizer(model.parameters(), "adamw", lr=lr),
+            ReconstructionLossConfig(mse=1.0),
+            precision=precision,
+        )
+        start = time.perf_counter()
+        for done in range(1, steps + 1):
+            step(next_batch())
+            if done % every == 0 or done == steps:
+                elapsed = time.perf_counter() - start
+                history.append({"step": done, "l1": mean_l1(model), "elapsed_s": elapsed})
+                if on_measure is not None:
+                    on_measure(history[-1])
+    return {
+        "model": model_name,
+        "images": len(crops),
+        "side_px": int(crops.shape[1]),
+        "batch_size": batch_size,
+        "lr": lr,
+        "precision": step.precision,
+        "steps": steps,
+        "flat_l1": float(np.mean([flat_colour_l1(x) for x in crops])),
+        "history": history,
+    }

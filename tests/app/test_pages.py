@@ -164,9 +164,10 @@ def test_upload_full_frame_jpeg_is_scored_along_the_track(app_env, monkeypatch):
     assert at.radio(key="mask_source_3").value == "proposed"
 
 
-def test_proposed_mask_comes_from_the_picked_detectors_own_proposer(app_env, monkeypatch):
+@pytest.mark.parametrize("page", [None, "pages/teach.py"])
+def test_proposed_mask_comes_from_the_picked_detectors_own_proposer(app_env, monkeypatch, page):
     # An adapted detector's card names the proposer fine-tuned with it; `core detect` proposes
-    # with that one, so the mask the page shows for correction must come from it too.
+    # with that one, so the mask a page shows for an upload must come from it too.
     from stubs import fake_propose_rail_mask
 
     import core.detect.railmask
@@ -184,17 +185,22 @@ def test_proposed_mask_comes_from_the_picked_detectors_own_proposer(app_env, mon
     adapted = user_weights_dir() / "my_line.safetensors"
     save_weights(create_model("patchclass_k21").eval(), card, adapted)
     photo = np.random.default_rng(0).integers(0, 255, size=(224, 224, 3), dtype=np.uint8)
+    prefix = "teach" if page else "detect"
     for weights, proposer in (("my_line", "my_line_railmask"), ("local_rf21", "railmask")):
         asked.clear()
         at = AppTest.from_file(str(ROOT / "app.py"), default_timeout=TIMEOUT_S)
         at.query_params["weights"] = weights
-        at = _to_upload_mode(at.run())
+        at = at.run()
+        if page:
+            at = at.switch_page(page).run()
+        at = at.radio(key=f"{prefix}_image_source").set_value("upload").run()
         at = _upload(at, 0, "photo.png", png_bytes(photo, "PNG"), "image/png")
         _assert_clean(at)
-        assert at.radio(key="mask_source_3").value == "proposed"
         assert asked == [proposer]
-        named = [c.value for c in at.caption if "adapted with my_line" in c.value]
-        assert bool(named) == (weights == "my_line")
+        if not page:
+            assert at.radio(key="mask_source_3").value == "proposed"
+            named = [c.value for c in at.caption if "adapted with my_line" in c.value]
+            assert bool(named) == (weights == "my_line")
 
 
 @pytest.mark.parametrize(

@@ -245,6 +245,31 @@ def test_bench_train_step_times_each_sub_crop(tmp_path, capsys):
     assert "ms/step" in capsys.readouterr().out
 
 
+def test_bench_memorise_trains_on_the_centres_of_the_first_crops(tmp_path, capsys):
+    from core.io.images import write_png
+
+    folder = tmp_path / "crops"
+    folder.mkdir()
+    for i in range(3):
+        crop = np.zeros((48, 40, 3), np.uint8)
+        crop[:, 20:] = 60 * (i + 1)  # the 32 px centre: half black, half grey
+        write_png(folder / f"c{i}.png", crop)
+    out = tmp_path / "memorise.json"
+    args = ["bench", "--memorise", "2", "--data", str(folder), "--sub-crop", "32"]
+    args += ["--batch-size", "2", "--steps", "3", "--every", "2", "--precision", "float32"]
+    assert main([*args, "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert (result["images"], result["side_px"], result["steps"]) == (2, 32, 3)
+    assert [row["step"] for row in result["history"]] == [2, 3]
+    # Half 0, half v: every pixel is v / 2 from the mean colour.
+    assert result["flat_l1"] == pytest.approx(np.mean([60 / 2, 120 / 2]) / 255)
+    assert "the flat mean colour scores" in capsys.readouterr().out
+    assert main(["bench", "--memorise", "4", "--data", str(folder), "--sub-crop", "32"]) == 2
+    assert "3 samples, fewer than --memorise" in capsys.readouterr().err
+    assert main(["bench", "--memorise", "1", "--data", str(folder), "--sub-crop", "64"]) == 2
+    assert "c0 is 40x48, under --sub-crop 64" in capsys.readouterr().err
+
+
 def test_probe_cli_writes_a_score_per_colour(weights, data_dir, tmp_path, capsys):
     out = tmp_path / "probe.json"
     args = ["probe", "--weights", str(weights), "--data", str(data_dir), "--side", "16"]

@@ -100,6 +100,32 @@ def test_time_train_steps_runs_the_models_own_step_and_keeps_torch_rng(model, si
         time_train_steps(repeats=0)
 
 
+def test_memorise_autoencoder_measures_the_crops_it_trains_on_and_repeats_itself():
+    import numpy as np
+
+    from core.detect.reconstruction import flat_colour_l1
+    from core.train.steps import memorise_autoencoder
+
+    rng = np.random.default_rng(0)
+    crops = rng.integers(0, 256, (3, 32, 32, 3), dtype=np.uint8)
+    before = torch.random.get_rng_state()
+    runs = [
+        memorise_autoencoder(crops, steps=3, every=2, batch_size=2, precision="float32")
+        for _ in range(2)
+    ]
+    assert torch.equal(before, torch.random.get_rng_state())
+    first = runs[0]
+    assert [row["step"] for row in first["history"]] == [2, 3]  # every 2nd and the last
+    assert all(0.0 <= row["l1"] <= 1.0 for row in first["history"])
+    assert [r["l1"] for r in first["history"]] == [r["l1"] for r in runs[1]["history"]]
+    assert first["flat_l1"] == pytest.approx(np.mean([flat_colour_l1(c) for c in crops]))
+    assert (first["images"], first["side_px"], first["precision"]) == (3, 32, "float32")
+    with pytest.raises(ValueError, match="uint8"):
+        memorise_autoencoder(crops.astype(np.float32))
+    with pytest.raises(ValueError, match="steps"):
+        memorise_autoencoder(crops, steps=0)
+
+
 def _distance(model, start) -> float:
     pairs = zip(model.parameters(), start, strict=True)
     return sum(float((p.detach() - s).pow(2).sum()) for p, s in pairs)
