@@ -370,7 +370,8 @@ def memorise_autoencoder(
     """Can a fresh auto-encoder memorise a handful of crops? The "overfit a few" check.
 
     Trains registry model `model_name` from its seeded init with the ``ae_mse`` recipe's step
-    (`ReconstructionStep`, MSE, AdamW at `lr`) on exactly `images`: no augmentation, no windows,
+    (`ReconstructionStep`, MSE; AdamW with the recipe's β1 0.9 and weight decay 1e-4, but a constant
+    `lr`, no schedule) on exactly `images`: no augmentation, no windows,
     each batch the next `batch_size` images of a reshuffled cycle. Every `every` steps it
     measures the mean |x - x̂| of all the images' reconstructions in eval mode (BN running
     statistics, as a shipped network runs), beside the flat mean-colour bar (`flat_colour_l1`).
