@@ -175,7 +175,7 @@ def time_train_steps(
 
     Masked-CE nets (PatchClass, PatchDiff, the rail-mask proposer): forward, masked CE,
     backward, the seed's SGD (`PatchClassStep`). The auto-encoder: forward, MSE, backward, AdamW
-    (`ReconstructionStep` with ``loss.mse = 1``, the ``ae_mse`` recipe's step). The batch is
+    (`mse_reconstruction_step`, the ``ae_mse`` recipe's step). The batch is
     random (uint8 images, random targets, every pixel in the loss), so the figure is the network's
     cost alone; sampling and augmentation come on top in a real run. Uses torch's current thread
     setting and leaves torch's global random state as it was.
@@ -189,7 +189,6 @@ def time_train_steps(
 
     import numpy as np
 
-    from core.config import ReconstructionLossConfig
     from core.models import create_model
     from core.models.autoencoder import AutoEncoder
     from core.train.data import ReconstructionBatch, SegmentationBatch
@@ -204,10 +203,7 @@ def time_train_steps(
         model = create_model(model_name).train()
         if isinstance(model, AutoEncoder):
             kind = "reconstruction"
-            optimizer = make_optimizer(model.parameters(), "adamw", lr=1e-3)
-            step = ReconstructionStep(
-                model, optimizer, ReconstructionLossConfig(mse=1.0), precision=precision
-            )
+            step = mse_reconstruction_step(model, precision=precision)
             batch = ReconstructionBatch(images=images, rail_mask=targets)
         else:
             kind = "patchclass"
@@ -355,6 +351,22 @@ class ReconstructionStep:
         return metrics
 
 
+def mse_reconstruction_step(
+    autoencoder: nn.Module, *, lr: float = 1e-3, precision: str = "float32"
+) -> ReconstructionStep:
+    """The ``ae_mse`` recipe's step on `autoencoder`: MSE only, AdamW at a constant `lr`.
+
+    AdamW with β1 0.9 and weight decay 1e-4 as the recipe (whose lr is 1e-3, one-cycle), under
+    `precision` ("float32", "bfloat16" or "auto", `resolve_precision`).
+    """
+    from core.config import ReconstructionLossConfig
+
+    optimizer = make_optimizer(autoencoder.parameters(), "adamw", lr=lr)
+    return ReconstructionStep(
+        autoencoder, optimizer, ReconstructionLossConfig(mse=1.0), precision=precision
+    )
+
+
 def memorise_autoencoder(
     images: np.ndarray,
     *,
@@ -369,11 +381,10 @@ def memorise_autoencoder(
 ) -> dict[str, Any]:
     """Can a fresh auto-encoder memorise a handful of crops? The "overfit a few" check.
 
-    Trains registry model `model_name` from its seeded init with the ``ae_mse`` recipe's step
-    (`ReconstructionStep`, MSE; AdamW with the recipe's β1 0.9 and weight decay 1e-4, but a constant
-    `lr`, no schedule) on exactly `images`: no augmentation, no windows,
-    each batch the next `batch_size` images of a reshuffled cycle. Every `every` steps it
-    measures the mean |x - x̂| of all the images' reconstructions in eval mode (BN running
+    Trains registry model `model_name` from its seeded init with the ``ae_mse`` recipe's step at a
+    constant `lr`, no schedule (`mse_reconstruction_step`) on exactly `images`: no augmentation,
+    no windows, each batch the next `batch_size` images of a reshuffled cycle. Every `every` steps
+    it measures the mean |x - x̂| of all the images' reconstructions in eval mode (BN running
     statistics, as a shipped network runs), beside the flat mean-colour bar (`flat_colour_l1`).
     A set-up whose optimisation works goes well below the bar on the very crops it trains on; one
     that hovers at it after hundreds of steps is limited by its optimisation, not by its data or
@@ -396,7 +407,6 @@ def memorise_autoencoder(
     """
     import time
 
-    from core.config import ReconstructionLossConfig
     from core.detect.reconstruction import flat_colour_l1, reconstruct_batch, reconstruction_l1
     from core.models import create_model
     from core.train.data import ReconstructionBatch
@@ -427,12 +437,7 @@ def memorise_autoencoder(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         model = create_model(model_name).train()
-        step = ReconstructionStep(
-            model,
-            make_optimizer(model.parameters(), "adamw", lr=lr),
-            ReconstructionLossConfig(mse=1.0),
-            precision=precision,
-        )
+        step = mse_reconstruction_step(model, lr=lr, precision=precision)
         start = time.perf_counter()
         for done in range(1, steps + 1):
             step(next_batch())
