@@ -194,7 +194,9 @@ def test_train_with_real_generated_data(tmp_path, monkeypatch):
     card = load_weights(out).card
     assert card["data"]["objects"].startswith("2 rail crops with a pasted procedural obstacle")
     assert card["metrics"]["fishy_val"]["n"] == 4
-    assert set(card["localise"]) == {"density_kernel", "threshold"}
+    # local_rf21's [eval] pick = "robust": the default (K_d, θ) plus what the battery saw there.
+    assert set(card["localise"]) == {"density_kernel", "threshold", "pick"}
+    assert card["localise"]["pick"]["rule"] == "robust"
 
 
 def test_train_autoencoder_then_patchdiff_against_it(tmp_path, no_generation):
