@@ -13,11 +13,15 @@ import torch
 from torch import nn
 
 from core.models.blocks import conv_bn_relu, match_size, up_bn_relu
+from core.models.colour_input import ChromaCentredConv2d, chroma_channels_of, log_chroma
 from core.models.registry import register_model
 
 # Largest receptive field over output-pixel parities, in px (the paper's K_p). The smallest is
 # 2-4 px less (seed spec §3.3); tests measure both by autograd.
 RECEPTIVE_FIELD_PX = {0: 13, 1: 21, 2: 29, 3: 35, 4: 51}
+# What the first convolution reads: "rgb" (the seed) or "log_chroma" (`core.models.colour_input`:
+# colour constancy by construction, blind to white-balance casts).
+COLOUR_INPUTS = ("rgb", "log_chroma")
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,10 +32,14 @@ class PatchClassConfig:
         stages: 0-4, selects the layer recipe and so K_p = 13/21/29/35/51 px; 1 (21 px) is the
             paper default.
         in_channels: 3 for RGB (PatchClass); 6 for image + reconstruction (PatchDiff).
+        colour_input: "rgb" (the seed's) or "log_chroma": log luminance and log chroma, with the
+            first convolution's chroma filters summing to zero, so no per-channel gain (white
+            balance) reaches the rest of the network. Parameter counts and names are the same.
     """
 
     stages: int = 1
     in_channels: int = 3
+    colour_input: str = "rgb"
 
     def __post_init__(self) -> None:
         if self.stages not in RECEPTIVE_FIELD_PX:
@@ -40,6 +48,15 @@ class PatchClassConfig:
             )
         if self.in_channels < 1:
             raise ValueError(f"in_channels must be >= 1, got {self.in_channels}")
+        if self.colour_input not in COLOUR_INPUTS:
+            raise ValueError(
+                f"colour_input must be one of {COLOUR_INPUTS}, got {self.colour_input!r}"
+            )
+        if self.colour_input == "log_chroma" and self.in_channels % 3:
+            raise ValueError(
+                "colour_input 'log_chroma' needs RGB images (in_channels 3k), "
+                f"got {self.in_channels}"
+            )
 
 
 class PatchClassNet(nn.Module):
@@ -60,6 +77,14 @@ class PatchClassNet(nn.Module):
         self.in_channels = config.in_channels
         stages = config.stages
         self.block1 = nn.Sequential(conv_bn_relu(config.in_channels, 32), conv_bn_relu(32, 32))
+        if config.colour_input == "log_chroma":
+            self.block1[0][0] = ChromaCentredConv2d(
+                config.in_channels,
+                32,
+                kernel_size=3,
+                padding=1,
+                chroma_channels=chroma_channels_of(config.in_channels),
+            )
         # Block 2 and its transposed twin grow with `stages`; this is all that changes K_p.
         if stages == 0:
             self.block2 = nn.Sequential(conv_bn_relu(32, 32, stride=2))
@@ -93,6 +118,8 @@ class PatchClassNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != self.in_channels:
             raise ValueError(f"expected (B, {self.in_channels}, H, W) input, got {tuple(x.shape)}")
+        if self.config.colour_input == "log_chroma":
+            x = log_chroma(x)
         b1 = self.block1(x)  # (B, 32, H, W)
         b2 = self.block2(b1)  # (B, 32|64, H/2, W/2)
         if self.block3 is not None:

@@ -771,6 +771,13 @@ def init_from_local(model, local_weights: str) -> None:
     source, target = local.state_dict(), model.state_dict()
     if set(source) != set(target):
         raise WeightsError(f"{local_weights!r} is not the same network as this PatchDiff")
+    # Same tensors, other meaning: filters trained on log chroma do not read RGB, nor vice versa.
+    local_input = getattr(local.config, "colour_input", "rgb")
+    if local_input != model.config.colour_input:
+        raise WeightsError(
+            f"{local_weights!r} reads colour_input {local_input!r}, this PatchDiff "
+            f"{model.config.colour_input!r}; give the PatchDiff the same model override"
+        )
     with torch.no_grad():
         for name, tensor in target.items():
             value = source[name]

@@ -172,3 +172,6 @@ def test_a_patchdiff_started_from_local_weights_computes_the_local_map():
     assert torch.equal(expected, got)
     with pytest.raises(ValueError, match="not the same network"):
         init_from_local(create_model("patchclass_k29", in_channels=6), "local_rf21")
+    chroma = create_model("patchclass_k21", in_channels=6, colour_input="log_chroma")
+    with pytest.raises(ValueError, match="colour_input 'rgb'"):
+        init_from_local(chroma, "local_rf21")
