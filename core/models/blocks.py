@@ -7,20 +7,32 @@ in §3.4 hold: BN contributes running statistics but no learnable weights.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
 
 def conv_bn_relu(
-    in_channels: int, out_channels: int, stride: int = 1, *, affine: bool = False, dilation: int = 1
+    in_channels: int,
+    out_channels: int,
+    stride: int = 1,
+    *,
+    affine: bool = False,
+    dilation: int = 1,
+    conv: Callable[..., nn.Conv2d] = nn.Conv2d,
 ) -> nn.Sequential:
     """3x3 convolution (with bias) -> BatchNorm -> ReLU; the seed's encoder unit "E".
+
+    `conv` builds the convolution from `nn.Conv2d`'s arguments: a subclass such as
+    `core.models.colour_input.ChromaCentredConv2d` (with its own arguments bound) changes how
+    the filters apply, not the unit's parameters.
 
     Shapes:
         (B, in_channels, H, W) -> (B, out_channels, ceil(H / stride), ceil(W / stride)).
     """
     return nn.Sequential(
-        nn.Conv2d(
+        conv(
             in_channels,
             out_channels,
             kernel_size=3,

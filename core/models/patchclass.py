@@ -8,6 +8,7 @@ Inside a rail mask, pixels it calls "not railway" are the anomalies (paper §III
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import partial
 
 import torch
 from torch import nn
@@ -76,15 +77,13 @@ class PatchClassNet(nn.Module):
         self.config = config
         self.in_channels = config.in_channels
         stages = config.stages
-        self.block1 = nn.Sequential(conv_bn_relu(config.in_channels, 32), conv_bn_relu(32, 32))
+        first_conv = nn.Conv2d
         if config.colour_input == "log_chroma":
-            self.block1[0][0] = ChromaCentredConv2d(
-                config.in_channels,
-                32,
-                kernel_size=3,
-                padding=1,
-                chroma_channels=chroma_channels_of(config.in_channels),
-            )
+            chroma = chroma_channels_of(config.in_channels)
+            first_conv = partial(ChromaCentredConv2d, chroma_channels=chroma)
+        self.block1 = nn.Sequential(
+            conv_bn_relu(config.in_channels, 32, conv=first_conv), conv_bn_relu(32, 32)
+        )
         # Block 2 and its transposed twin grow with `stages`; this is all that changes K_p.
         if stages == 0:
             self.block2 = nn.Sequential(conv_bn_relu(32, 32, stride=2))
