@@ -56,6 +56,10 @@ ANCHOR = 0.01
 # receptive field, whose errors differ most from local_rf21's (docs/BENCHMARKS.md, seventeenth
 # session).
 ENSEMBLE_PARTNER = "local_rf51"
+# Where the Train page's ensemble pastes obstacle feet (`AdaptSettings.far_bias`): the pair was
+# measured on the stand-in line with far-away pastes (docs/BENCHMARKS.md, seventeenth and
+# thirtieth sessions); one net alone loses in distribution with them (sixteenth session).
+ENSEMBLE_FAR_BIAS = 2.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -545,10 +545,12 @@ def start_adaptation(
     world: bool,
     railmask: bool = False,
     ensemble: tuple[str, ...] = (),
+    far_bias: float = 0.0,
 ) -> BackgroundJob:
     """Start ``python -m core adapt`` writing ``NAME.safetensors`` among the user's weights.
 
-    `ensemble` names further local weights adapted alongside `base` and averaged with it.
+    `ensemble` names further local weights adapted alongside `base` and averaged with it;
+    `far_bias` is ``--far-bias`` (`core.adapt.AdaptSettings.far_bias`).
 
     Raises:
         TrainingBusy: another adaptation runs on this server.
@@ -567,6 +569,7 @@ def start_adaptation(
     args += ["--propose"] if propose else []
     args += [] if world else ["--no-world"]
     args += ["--railmask"] if railmask else []
+    args += ["--far-bias", f"{float(far_bias):g}"] if far_bias else []
     for member in ensemble:
         args += ["--ensemble", str(resolve_weights(member))]
     job = start_job(

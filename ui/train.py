@@ -14,7 +14,7 @@ from pathlib import Path
 
 import streamlit as st
 
-from core.adapt import ENSEMBLE_PARTNER
+from core.adapt import ENSEMBLE_FAR_BIAS, ENSEMBLE_PARTNER
 from core.evaluate import CLEAN_FLAG_TARGET, SETTING_TOLERANCE
 from ui import cache, common, state
 
@@ -24,7 +24,10 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 
 @dataclass(frozen=True, slots=True)
 class AdaptRequest:
-    """What the form asks for: frames folder, weights name, steps, masks, world mix, proposer."""
+    """What the form asks for: frames folder, weights name, steps, masks, world mix, proposer.
+
+    `far_bias` is `core.adapt.AdaptSettings.far_bias` (0: obstacle feet on every image row alike).
+    """
 
     frames_dir: Path
     name: str
@@ -33,6 +36,7 @@ class AdaptRequest:
     world: bool
     railmask: bool = False
     ensemble: tuple[str, ...] = ()
+    far_bias: float = 0.0
 
 
 def frames_picker() -> Path | None:
@@ -76,8 +80,9 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
         value=800,  # core.adapt.AdaptSettings.steps
         step=20,
         key=state.TRAIN_STEPS,
-        help="About 1.5 steps per second on 2 CPU cores: 800 steps take about 9 minutes, and "
-        f"about 15 with {ENSEMBLE_PARTNER} averaged in (720 steps fit in 15).",
+        help="On 2 CPU cores without native bfloat16, 800 steps took about 9 minutes, and 720 "
+        f"about 15 with {ENSEMBLE_PARTNER} averaged in; on a CPU with it, that pair took 7-10 "
+        "minutes (docs/BENCHMARKS.md).",
     )
     propose = st.checkbox(
         "Propose the rail masks that are missing (rail-mask proposer)",
@@ -107,7 +112,8 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
             key=state.TRAIN_ENSEMBLE,
             help="Two receptive fields err in different places: on the stand-in line the average "
             "of the adapted local_rf21 and local_rf51 found more obstacles than either alone "
-            "(docs/BENCHMARKS.md). Scoring then costs both networks.",
+            "(docs/BENCHMARKS.md). As measured there, the pair is adapted with more obstacles "
+            "pasted far away (core adapt --far-bias 2). Scoring then costs both networks.",
         )
     ):
         ensemble = (ENSEMBLE_PARTNER,)
@@ -120,7 +126,14 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
     if frames_dir is None:
         return None
     return AdaptRequest(
-        frames_dir, name, int(steps), bool(propose), bool(world), bool(railmask), ensemble
+        frames_dir,
+        name,
+        int(steps),
+        bool(propose),
+        bool(world),
+        bool(railmask),
+        ensemble,
+        ENSEMBLE_FAR_BIAS if ensemble else 0.0,
     )
 
 
@@ -141,6 +154,7 @@ def adapt_starter(base: str, request: AdaptRequest | None) -> None:
                 world=request.world,
                 railmask=request.railmask,
                 ensemble=request.ensemble,
+                far_bias=request.far_bias,
             )
         except (state.TrainingBusy, OSError) as err:
             st.error(str(err))

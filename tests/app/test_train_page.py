@@ -124,11 +124,12 @@ def test_train_page_passes_the_form_to_the_adaptation(app_env, monkeypatch):
         True,
         True,
     )
-    assert started["ensemble"] == ()
+    assert started["ensemble"] == () and started["far_bias"] == 0.0
     assert any("stand-in: nothing started" in e for e in _errors(at))
     at.checkbox(key="train_ensemble").check().run()
     at.button(key="train_start").click().run()
-    assert started["ensemble"] == ("local_rf51",)
+    # The pair is adapted the way it was measured on the stand-in line: far-away pastes too.
+    assert started["ensemble"] == ("local_rf51",) and started["far_bias"] == 2.0
 
 
 def test_start_adaptation_names_each_ensemble_member_to_core_adapt(app_env, monkeypatch):
@@ -152,10 +153,12 @@ def test_start_adaptation_names_each_ensemble_member_to_core_adapt(app_env, monk
             propose=True,
             world=True,
             ensemble=("local_rf13",),  # the test environment ships local_rf13 and local_rf21
+            far_bias=2.0,
         )
     finally:
         ui.state._adapt_lock().unlink(missing_ok=True)
     args = calls["args"]
     assert calls["kind"] == "adapt" and args.count("--ensemble") == 1
+    assert args[args.index("--far-bias") + 1] == "2"
     assert Path(args[args.index("--ensemble") + 1]).name == "local_rf13.safetensors"
     assert Path(args[args.index("--base") + 1]).name == "local_rf21.safetensors"
