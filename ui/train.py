@@ -133,7 +133,7 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
         bool(world),
         bool(railmask),
         ensemble,
-        ENSEMBLE_FAR_BIAS if ensemble else 0.0,
+        ENSEMBLE_FAR_BIAS if ensemble or pair else 0.0,
     )
 
 

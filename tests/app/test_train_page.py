@@ -132,6 +132,33 @@ def test_train_page_passes_the_form_to_the_adaptation(app_env, monkeypatch):
     assert started["ensemble"] == ("local_rf51",) and started["far_bias"] == 2.0
 
 
+def test_train_page_adapts_a_shipped_pair_with_far_away_pastes(app_env, monkeypatch):
+    import ui.cache
+    import ui.state
+
+    started = {}
+
+    def fake_start(frames_dir, name, **kwargs):
+        started.update(frames_dir=frames_dir, name=name, **kwargs)
+        raise ui.state.TrainingBusy("stand-in: nothing started")
+
+    real_card = ui.cache.weight_card
+
+    def card_of_a_pair(name):  # the base plays a shipped pair such as local_rf21_rf51
+        card = dict(real_card(name))
+        return {**card, "model": "ensemble"} if name == "local_rf21" else card
+
+    monkeypatch.setattr(ui.state, "start_adaptation", fake_start)
+    monkeypatch.setattr(ui.cache, "weight_card", card_of_a_pair)
+    write_line_frames(app_env / "line", count=2)
+    at = _app()
+    at.text_input(key="train_frames").input("line").run()
+    # A pair is adapted member by member: no partner to add, and the pair's far-away pastes.
+    assert not [c for c in at.checkbox if c.key == "train_ensemble"]
+    at.button(key="train_start").click().run()
+    assert started["ensemble"] == () and started["far_bias"] == 2.0, _errors(at)
+
+
 def test_start_adaptation_names_each_ensemble_member_to_core_adapt(app_env, monkeypatch):
     import types
 
