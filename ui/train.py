@@ -132,8 +132,8 @@ def adapt_form(base: str, frames_dir: Path | None) -> AdaptRequest | None:
         bool(propose),
         bool(world),
         bool(railmask),
-        ensemble,
-        ENSEMBLE_FAR_BIAS if ensemble or pair else 0.0,
+        ensemble=ensemble,
+        far_bias=ENSEMBLE_FAR_BIAS if ensemble or pair else 0.0,
     )
 
 

@@ -21,6 +21,20 @@ def _errors(at: AppTest) -> list[str]:
     return [e.value for e in at.error]
 
 
+def _record_adaptation_starts(monkeypatch) -> dict:
+    """`ui.state.start_adaptation` replaced: it records its arguments and starts nothing."""
+    import ui.state
+
+    started = {}
+
+    def fake_start(frames_dir, name, **kwargs):
+        started.update(frames_dir=frames_dir, name=name, **kwargs)
+        raise ui.state.TrainingBusy("stand-in: nothing started")
+
+    monkeypatch.setattr(ui.state, "start_adaptation", fake_start)
+    return started
+
+
 def test_train_page_refuses_folders_outside_the_root_and_bad_names(app_env):
     at = _app()
     assert not at.exception
@@ -69,15 +83,7 @@ def test_train_page_adapts_in_a_subprocess_and_the_picker_lists_the_result(app_e
 def test_detect_page_adapts_to_a_handful_of_uploaded_photos(app_env, monkeypatch):
     from stubs import png_bytes
 
-    import ui.state
-
-    started = {}
-
-    def fake_start(frames_dir, name, **kwargs):
-        started.update(frames_dir=frames_dir, name=name, **kwargs)
-        raise ui.state.TrainingBusy("stand-in: nothing started")
-
-    monkeypatch.setattr(ui.state, "start_adaptation", fake_start)
+    started = _record_adaptation_starts(monkeypatch)
     photo = png_bytes(__import__("numpy").full((90, 160, 3), 128, "uint8"), "PNG")
     at = AppTest.from_file(str(ROOT / "app.py"), default_timeout=120).run()
     uploader = at.file_uploader(key="adapt_uploads")
@@ -100,15 +106,7 @@ def test_detect_page_adapts_to_a_handful_of_uploaded_photos(app_env, monkeypatch
 
 
 def test_train_page_passes_the_form_to_the_adaptation(app_env, monkeypatch):
-    import ui.state
-
-    started = {}
-
-    def fake_start(frames_dir, name, **kwargs):
-        started.update(frames_dir=frames_dir, name=name, **kwargs)
-        raise ui.state.TrainingBusy("stand-in: nothing started")
-
-    monkeypatch.setattr(ui.state, "start_adaptation", fake_start)
+    started = _record_adaptation_starts(monkeypatch)
     write_line_frames(app_env / "line", count=2)
     at = _app()
     at.text_input(key="train_frames").input("line").run()
@@ -134,21 +132,14 @@ def test_train_page_passes_the_form_to_the_adaptation(app_env, monkeypatch):
 
 def test_train_page_adapts_a_shipped_pair_with_far_away_pastes(app_env, monkeypatch):
     import ui.cache
-    import ui.state
 
-    started = {}
-
-    def fake_start(frames_dir, name, **kwargs):
-        started.update(frames_dir=frames_dir, name=name, **kwargs)
-        raise ui.state.TrainingBusy("stand-in: nothing started")
-
+    started = _record_adaptation_starts(monkeypatch)
     real_card = ui.cache.weight_card
 
     def card_of_a_pair(name):  # the base plays a shipped pair such as local_rf21_rf51
         card = dict(real_card(name))
         return {**card, "model": "ensemble"} if name == "local_rf21" else card
 
-    monkeypatch.setattr(ui.state, "start_adaptation", fake_start)
     monkeypatch.setattr(ui.cache, "weight_card", card_of_a_pair)
     write_line_frames(app_env / "line", count=2)
     at = _app()
