@@ -137,7 +137,7 @@ def test_train_page_adapts_a_shipped_pair_with_far_away_pastes(app_env, monkeypa
     real_card = ui.cache.weight_card
 
     def card_of_a_pair(name):  # the base plays a shipped pair such as local_rf21_rf51
-        card = dict(real_card(name))
+        card = real_card(name)
         return {**card, "model": "ensemble"} if name == "local_rf21" else card
 
     monkeypatch.setattr(ui.cache, "weight_card", card_of_a_pair)
