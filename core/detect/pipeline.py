@@ -221,6 +221,9 @@ class LocalDetector:
         self.card = dict(card or {})
         self.name = name or str(self.card.get("name", ""))
         self.tiling = tiling or TilingConfig()
+        from core.models.fold import FoldedCopy  # torch is imported only when a model is
+
+        self._folded = FoldedCopy()
         if device is None:
             # A model handed over by the training loop may live on the GPU.
             parameter = next(iter(getattr(model, "parameters", lambda: iter(()))()), None)
@@ -279,6 +282,13 @@ class LocalDetector:
         """θ from the card's ``localise.threshold`` (paper PatchClass21's 0.95 if absent)."""
         return check_threshold(self._localise_default("threshold", FALLBACK_THRESHOLD))
 
+    def network(self) -> Any:
+        """What scoring runs: `model` with its BatchNorm folded (`core.models.fold`), same output.
+
+        `model` itself stays as trained, for calibration, fine-tuning and saving.
+        """
+        return self._folded.of(self.model)
+
     def score_batch(self, crops: np.ndarray) -> np.ndarray:
         """Run the network on a batch of same-size crops.
 
@@ -298,7 +308,7 @@ class LocalDetector:
         if not crops.flags.writeable:  # torch.from_numpy warns on read-only arrays (decoded PNGs)
             crops = crops.copy()
         with torch.inference_mode():
-            logits = self.model(preprocess(crops, device=self.device))
+            logits = self.network()(preprocess(crops, device=self.device))
             if logits.ndim != 4 or logits.shape[1] != 2 or logits.shape[2:] != crops.shape[1:3]:
                 raise ValueError(
                     f"model returned logits of shape {tuple(logits.shape)}, expected "

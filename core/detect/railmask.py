@@ -23,12 +23,16 @@ GENEROUS_THRESHOLD = 0.1  # the seed's P(background) <= 0.9 (§9)
 def load_proposer(weights: str):
     """The ``railmask_unet`` of a shipped name or ``.safetensors`` path, loaded once per process.
 
+    For proposing only: its BatchNorm is folded (`core.models.fold`); fine-tuning loads the
+    weights with `core.io.weights.load_weights`.
+
     Raises:
         WeightsError: no such weights, or a bad file or card.
     """
     from core.io.weights import load_weights
+    from core.models.fold import fold_batchnorm
 
-    return load_weights(weights).model
+    return fold_batchnorm(load_weights(weights).model)
 
 
 def rail_probability(image: np.ndarray, weights: str | os.PathLike = "railmask") -> np.ndarray:

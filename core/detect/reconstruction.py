@@ -133,11 +133,15 @@ class _ReconstructingDetector(LocalDetector):
 
     autoencoder: Any
 
+    def autoencoder_network(self) -> Any:
+        """What reconstructing runs: `autoencoder` with its BatchNorm folded (`network`'s way)."""
+        return self._folded.of(self.autoencoder)
+
     def reconstruct(self, crops: np.ndarray) -> np.ndarray:
         """(B, H, W, 3) uint8 -> (B, H, W, 3) uint8 reconstructions (see `reconstruct_batch`)."""
         step = self.tiling.batch_size
         parts = [
-            reconstruct_batch(self.autoencoder, crops[i : i + step], self.device)
+            reconstruct_batch(self.autoencoder_network(), crops[i : i + step], self.device)
             for i in range(0, len(crops), step)
         ]
         return np.concatenate(parts)
@@ -148,7 +152,8 @@ class _ReconstructingDetector(LocalDetector):
 
     def score_batch(self, crops: np.ndarray) -> np.ndarray:
         crops = np.asarray(crops)
-        return self.compare(crops, reconstruct_batch(self.autoencoder, crops, self.device))
+        reconstructions = reconstruct_batch(self.autoencoder_network(), crops, self.device)
+        return self.compare(crops, reconstructions)
 
     def score_crops(self, images: np.ndarray) -> np.ndarray:
         batch = np.asarray(images)
@@ -165,7 +170,7 @@ class _ReconstructingDetector(LocalDetector):
         if not self.is_crop_sized(image.shape):
             return super().score(image, rail_mask, progress)
         mask, source = self.rail_mask_for(image, rail_mask)
-        reconstruction = reconstruct_batch(self.autoencoder, image[None], self.device)
+        reconstruction = reconstruct_batch(self.autoencoder_network(), image[None], self.device)
         anomaly = self.compare(image[None], reconstruction)[0]
         if progress is not None:
             progress(1, 1)
@@ -211,7 +216,7 @@ class PatchDiffDetector(_ReconstructingDetector):
         if pad_h or pad_w:
             pairs = np.pad(pairs, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode="edge")
         with torch.inference_mode():
-            logits = self.model(preprocess(pairs, device=self.device))
+            logits = self.network()(preprocess(pairs, device=self.device))
             anomaly = torch.softmax(logits.float(), dim=1)[:, 0]
         return np.ascontiguousarray(anomaly.cpu().numpy()[:, :height, :width], dtype=np.float32)
 

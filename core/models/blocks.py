@@ -12,6 +12,8 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
+from core.models.transposed import PhaseConvTranspose2d
+
 
 def conv_bn_relu(
     in_channels: int,
@@ -51,7 +53,8 @@ def up_bn_relu(in_channels: int, out_channels: int, stride: int = 1) -> nn.Seque
 
     With stride 2 the transposed convolution maps n -> 2n - 1 and a one-pixel zero pad on the right
     and bottom restores 2n, as in the seed; the pad sits before BN so BN sees the same statistics
-    the seed's network saw.
+    the seed's network saw. The transposed convolution is `nn.ConvTranspose2d`'s, computed as an
+    ordinary convolution (`core.models.transposed`: the same result, several times faster on CPU).
 
     Shapes:
         (B, in_channels, H, W) -> (B, out_channels, stride * H, stride * W).
@@ -59,7 +62,7 @@ def up_bn_relu(in_channels: int, out_channels: int, stride: int = 1) -> nn.Seque
     if stride not in (1, 2):
         raise ValueError(f"stride must be 1 or 2, got {stride}")
     layers: list[nn.Module] = [
-        nn.ConvTranspose2d(in_channels, out_channels, kernel_size=3, stride=stride, padding=1)
+        PhaseConvTranspose2d(in_channels, out_channels, kernel_size=3, stride=stride, padding=1)
     ]
     if stride == 2:
         layers.append(nn.ZeroPad2d((0, 1, 0, 1)))
