@@ -54,7 +54,7 @@ def up_bn_relu(in_channels: int, out_channels: int, stride: int = 1) -> nn.Seque
     With stride 2 the transposed convolution maps n -> 2n - 1 and a one-pixel zero pad on the right
     and bottom restores 2n, as in the seed; the pad sits before BN so BN sees the same statistics
     the seed's network saw. The transposed convolution is `nn.ConvTranspose2d`'s, computed as an
-    ordinary convolution (`core.models.transposed`: the same result, several times faster on CPU).
+    ordinary convolution (`core.models.transposed`: the same result, faster on CPU).
 
     Shapes:
         (B, in_channels, H, W) -> (B, out_channels, stride * H, stride * W).

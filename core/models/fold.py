@@ -119,8 +119,10 @@ def _padded_up(up: nn.ConvTranspose2d, pad: nn.ZeroPad2d, norm: nn.Module) -> nn
     if not _foldable(norm, up.out_channels):
         return None
     left, right, top, bottom = pad.padding
+    if left or top or right != bottom or right < 1:
+        return None
     folded = _fold_transposed(up, norm)
-    if left or top or right != bottom or right < 1 or not folded._by_phases():
+    if not folded.uses_phases():
         return None
     reach = folded.kernel_size[0] + folded.output_padding[0] + right - 2 * folded.padding[0]
     if reach > folded.stride[0]:  # the phases do not cover the padded border
@@ -173,10 +175,7 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
         A deep copy in eval mode whose forward equals ``model.eval()``'s to float rounding
         (about 1e-6 relative in float32), with the same attributes (``config`` and the like).
     """
-    folded = copy.deepcopy(model)
-    folded.eval()
-    folded = _fold_children(folded)
-    return folded.eval()
+    return _fold_children(copy.deepcopy(model)).eval()
 
 
 class FoldedCopy:

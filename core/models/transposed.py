@@ -1,14 +1,15 @@
 """Transposed convolutions computed as ordinary convolutions, one output channel group per phase.
 
-PyTorch's CPU `conv_transpose2d` takes a slow generic path here (no oneDNN kernel is picked for
-these shapes): in a PatchClass forward pass its four transposed convolutions cost twice its five
-ordinary ones. The same sums can be had from one `conv2d`. A transposed convolution with stride s
-sends input pixel i to outputs o = s·i − p + k (k the kernel tap, p the padding), so the outputs
-of one phase r = o mod s draw on a fixed set of taps at fixed input offsets. Stacking each
-phase's taps as a small ordinary kernel gives a `conv2d` with s²·C_out output channels, and
-interleaving those channels (a pixel shuffle) gives the transposed convolution's output, equal
-to float rounding. With s = 1 this is the familiar "flip the kernel and swap its channel axes".
-The parameters and their names are `nn.ConvTranspose2d`'s, so saved weights load unchanged.
+PyTorch's CPU `conv_transpose2d` takes a slow path here (torch's profiler shows no oneDNN kernel
+under it): in a PatchClass forward pass its four transposed convolutions cost more than twice
+its five ordinary ones. The same sums can be had from one `conv2d`. A transposed convolution
+with stride s sends input pixel i to outputs o = s·i − p + k (k the kernel tap, p the padding),
+so the outputs of one phase r = o mod s draw on a fixed set of taps at fixed input offsets.
+Stacking each phase's taps as a small ordinary kernel gives a `conv2d` with s²·C_out output
+channels, and interleaving those channels (a pixel shuffle) gives the transposed convolution's
+output, equal to float rounding. With s = 1 this is the familiar "flip the kernel and swap its
+channel axes". The parameters and their names are `nn.ConvTranspose2d`'s, so saved weights load
+unchanged.
 """
 
 from __future__ import annotations
@@ -145,7 +146,8 @@ class PhaseConvTranspose2d(nn.ConvTranspose2d):
     `nn.ConvTranspose2d`'s own forward.
     """
 
-    def _by_phases(self) -> bool:
+    def uses_phases(self) -> bool:
+        """True when `forward` runs by phases (see the class docstring)."""
         (k, k_x), (s, s_x), (p, p_x), (q, q_x) = (
             self.kernel_size,
             self.stride,
@@ -165,7 +167,7 @@ class PhaseConvTranspose2d(nn.ConvTranspose2d):
         )
 
     def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
-        if output_size is not None or not self._by_phases():
+        if output_size is not None or not self.uses_phases():
             return super().forward(x, output_size)
         return conv_transpose2d_by_phases(
             x,

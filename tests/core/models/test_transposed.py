@@ -8,6 +8,7 @@ from core.models.transposed import (
     PhaseConvTranspose2d,
     conv_transpose2d_by_phases,
     phase_weight,
+    phases_align,
 )
 
 torch.set_num_threads(1)
@@ -56,6 +57,13 @@ def test_the_seeds_stride_two_unit_takes_each_tap_once():
     torch.testing.assert_close(kernel[:, 0], torch.tensor(expected, dtype=torch.float64))
 
 
+def test_phases_align_only_where_no_phase_kernel_is_wider_than_its_taps():
+    assert phases_align(3, 1, 1) and phases_align(3, 2, 1)  # PatchClass's decoder units
+    assert not phases_align(4, 2, 1)  # the auto-encoder's: 3x3 phase kernels, 2x2 taps each
+    assert PhaseConvTranspose2d(2, 2, 3, 2, padding=1).uses_phases()
+    assert not PhaseConvTranspose2d(2, 2, 4, 2, padding=1).uses_phases()
+
+
 def test_extra_keeps_what_the_phases_compute_past_the_edge():
     x = torch.randn(1, 2, 4, 4, dtype=torch.float64)
     weight = torch.randn(2, 3, 3, 3, dtype=torch.float64)
@@ -93,7 +101,7 @@ def test_module_falls_back_where_phases_do_not_apply():
     x = torch.randn(1, 2, 5, 5)
     for kwargs in ({"dilation": 2}, {"groups": 2}):
         phased = PhaseConvTranspose2d(2, 2, 3, 2, padding=1, **kwargs)
-        assert not phased._by_phases()
+        assert not phased.uses_phases()
         native = F.conv_transpose2d(
             x,
             phased.weight,
