@@ -66,37 +66,30 @@ def test_the_model_itself_is_left_as_it_was():
     assert folded.config == model.config  # attributes travel with the copy
 
 
-@pytest.mark.parametrize(
-    ("name", "kwargs", "channels"),
-    [
-        ("railmask_unet", {"working_size": 96, "inference_size": 128}, 3),
-        ("patchclass_k21", {"in_channels": 6}, 6),
-    ],
-)
-def test_other_networks_keep_their_output(name, kwargs, channels):
-    model = _with_trained_statistics(create_model(name, **kwargs))
-    folded = fold_batchnorm(model)
-    assert _norms(folded) < _norms(model)
-    x = torch.randn(1, channels, 64, 96)
-    with torch.no_grad():
-        torch.testing.assert_close(folded(x), model(x), rtol=1e-4, atol=1e-4)
-
-
-def test_ensemble_members_fold_too():
+def _ensemble() -> nn.Module:
     members = [_with_trained_statistics(create_model(f"patchclass_k{k}"), k) for k in (21, 51)]
-    model = ensemble_of(members).eval()
-    folded = fold_batchnorm(model)
-    assert _norms(folded) == 0
-    x = torch.randn(1, 3, 32, 32)
-    with torch.no_grad():
-        torch.testing.assert_close(folded(x), model(x), rtol=1e-4, atol=1e-4)
+    return ensemble_of(members)
 
 
-def test_autoencoder_keeps_its_output():
-    model = _with_trained_statistics(create_model("autoencoder"))
+# Every other network that scores: built, and the input shape it is checked on.
+OTHER_NETWORKS = {
+    "railmask": (
+        lambda: create_model("railmask_unet", working_size=96, inference_size=128),
+        (1, 3, 64, 96),
+    ),
+    "patchdiff": (lambda: create_model("patchclass_k21", in_channels=6), (1, 6, 64, 96)),
+    "ensemble": (_ensemble, (1, 3, 32, 32)),
+    "autoencoder": (lambda: create_model("autoencoder"), (1, 3, 64, 64)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(OTHER_NETWORKS))
+def test_other_networks_fold_completely_and_keep_their_output(name):
+    build, shape = OTHER_NETWORKS[name]
+    model = _with_trained_statistics(build())
     folded = fold_batchnorm(model)
-    assert _norms(folded) == 0
-    x = torch.randn(1, 3, 64, 64)
+    assert _norms(model) > 0 and _norms(folded) == 0
+    x = torch.randn(*shape)
     with torch.no_grad():
         torch.testing.assert_close(folded(x), model(x), rtol=1e-4, atol=1e-4)
 
