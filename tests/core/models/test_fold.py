@@ -4,7 +4,7 @@ import torch
 from torch import nn
 
 from core.detect.pipeline import LocalDetector
-from core.models import create_model
+from core.models import create_model, preprocess
 from core.models.ensemble import ensemble_of
 from core.models.fold import FoldedCopy, PaddedPhaseUp, batchnorm_affine, fold_batchnorm
 
@@ -60,7 +60,7 @@ def test_the_model_itself_is_left_as_it_was():
     before = {k: v.clone() for k, v in model.state_dict().items()}
     folded = fold_batchnorm(model)
     assert model.training and not folded.training
-    assert _norms(model) == len([m for m in model.modules() if isinstance(m, nn.BatchNorm2d)]) > 0
+    assert _norms(model) == _norms(create_model("patchclass_k21")) > 0  # its BatchNorm is all there
     after = model.state_dict()
     assert all(torch.equal(before[k], after[k]) for k in before)
     assert folded.config == model.config  # attributes travel with the copy
@@ -137,8 +137,6 @@ def test_local_detector_scores_with_the_folded_network():
     detector = LocalDetector.untrained("patchclass_k21", seed=3)
     _with_trained_statistics(detector.model)
     crops = np.random.default_rng(0).integers(0, 256, (2, 32, 48, 3), dtype=np.uint8)
-    from core.models import preprocess
-
     with torch.no_grad():
         expected = torch.softmax(detector.model(preprocess(crops)), dim=1)[:, 0].numpy()
     assert _norms(detector.network()) == 0 and _norms(detector.model) > 0
