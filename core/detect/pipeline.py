@@ -282,12 +282,22 @@ class LocalDetector:
         """θ from the card's ``localise.threshold`` (paper PatchClass21's 0.95 if absent)."""
         return check_threshold(self._localise_default("threshold", FALLBACK_THRESHOLD))
 
-    def network(self) -> Any:
-        """What scoring runs: `model` with its BatchNorm folded (`core.models.fold`), same output.
+    def _inference_copy(self, module: Any, what: str) -> Any:
+        """`module` with its BatchNorm folded (`core.models.fold`): same output, faster.
 
-        `model` itself stays as trained, for calibration, fine-tuning and saving.
+        `module` itself stays as trained, for calibration, fine-tuning and saving.
+
+        Raises:
+            ValueError: `module` is in training mode (its BatchNorm would use batch statistics
+                and update the running ones; the folded copy would hide that).
         """
-        return self._folded.of(self.model)
+        if getattr(module, "training", False):
+            raise ValueError(f"{what} is in training mode; call model.eval() first")
+        return self._folded.of(module)
+
+    def network(self) -> Any:
+        """What scoring runs: `model`, BatchNorm folded (see `_inference_copy`)."""
+        return self._inference_copy(self.model, "the detector's model")
 
     def score_batch(self, crops: np.ndarray) -> np.ndarray:
         """Run the network on a batch of same-size crops.
@@ -302,13 +312,11 @@ class LocalDetector:
 
         from core.models import preprocess
 
-        if getattr(self.model, "training", False):
-            # Train-mode BatchNorm would use batch statistics and update the running ones.
-            raise ValueError("the detector's model is in training mode; call model.eval() first")
+        network = self.network()  # refuses a model in training mode
         if not crops.flags.writeable:  # torch.from_numpy warns on read-only arrays (decoded PNGs)
             crops = crops.copy()
         with torch.inference_mode():
-            logits = self.network()(preprocess(crops, device=self.device))
+            logits = network(preprocess(crops, device=self.device))
             if logits.ndim != 4 or logits.shape[1] != 2 or logits.shape[2:] != crops.shape[1:3]:
                 raise ValueError(
                     f"model returned logits of shape {tuple(logits.shape)}, expected "

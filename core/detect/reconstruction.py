@@ -134,8 +134,8 @@ class _ReconstructingDetector(LocalDetector):
     autoencoder: Any
 
     def autoencoder_network(self) -> Any:
-        """What reconstructing runs: `autoencoder` with its BatchNorm folded (`network`'s way)."""
-        return self._folded.of(self.autoencoder)
+        """What reconstructing runs: `autoencoder`, BatchNorm folded (as `network`)."""
+        return self._inference_copy(self.autoencoder, "the auto-encoder")
 
     def reconstruct(self, crops: np.ndarray) -> np.ndarray:
         """(B, H, W, 3) uint8 -> (B, H, W, 3) uint8 reconstructions (see `reconstruct_batch`)."""
@@ -208,15 +208,14 @@ class PatchDiffDetector(_ReconstructingDetector):
 
         from core.models import preprocess
 
-        if getattr(self.model, "training", False):
-            raise ValueError("the detector's model is in training mode; call model.eval() first")
+        network = self.network()  # refuses a model in training mode
         pairs = np.concatenate([crops, reconstructions], axis=-1)
         height, width = pairs.shape[1:3]
         pad_h, pad_w = height % 2, width % 2  # the U-Net halves once; odd sides are padded
         if pad_h or pad_w:
             pairs = np.pad(pairs, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode="edge")
         with torch.inference_mode():
-            logits = self.network()(preprocess(pairs, device=self.device))
+            logits = network(preprocess(pairs, device=self.device))
             anomaly = torch.softmax(logits.float(), dim=1)[:, 0]
         return np.ascontiguousarray(anomaly.cpu().numpy()[:, :height, :width], dtype=np.float32)
 

@@ -23,7 +23,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from core.models.transposed import PhaseConvTranspose2d, conv_transpose2d_by_phases
+from core.models.transposed import PhaseConvTranspose2d, phases_cover
 
 
 def batchnorm_affine(norm: nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
@@ -99,16 +99,7 @@ class PaddedPhaseUp(nn.Module):
         self.register_buffer("border", border.to(up.weight.dtype).view(1, -1, 1, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        up = self.up
-        y = conv_transpose2d_by_phases(
-            x,
-            up.weight,
-            up.bias,
-            up.stride[0],
-            up.padding[0],
-            up.output_padding[0],
-            extra=self.extra,
-        )
+        y = self.up.by_phases(x, extra=self.extra)
         y[..., -self.extra :, :] = self.border
         y[..., :, -self.extra :] = self.border
         return y
@@ -122,11 +113,14 @@ def _padded_up(up: nn.ConvTranspose2d, pad: nn.ZeroPad2d, norm: nn.Module) -> nn
     if left or top or right != bottom or right < 1:
         return None
     folded = _fold_transposed(up, norm)
-    if not folded.uses_phases():
-        return None
-    reach = folded.kernel_size[0] + folded.output_padding[0] + right - 2 * folded.padding[0]
-    if reach > folded.stride[0]:  # the phases do not cover the padded border
-        return None
+    k, s, p, q = (
+        folded.kernel_size[0],
+        folded.stride[0],
+        folded.padding[0],
+        folded.output_padding[0],
+    )
+    if not folded.uses_phases() or not phases_cover(k, s, p, q, extra=right):
+        return None  # runs natively, or its phases stop short of the padded border
     return PaddedPhaseUp(folded, batchnorm_affine(norm)[1], right)
 
 

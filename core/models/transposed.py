@@ -47,6 +47,16 @@ def _phase_layout(kernel: int, stride: int, padding: int) -> tuple[tuple[int, ..
     return tuple(index), d_min, span
 
 
+def phases_cover(
+    kernel: int, stride: int, padding: int, output_padding: int = 0, extra: int = 0
+) -> bool:
+    """True when the s·H rows of the phases hold the transposed convolution's H_out (+ extra).
+
+    H_out = (H − 1)·s − 2p + k + output_padding, so this is k + output_padding + extra − 2p ≤ s.
+    """
+    return kernel + output_padding + extra - 2 * padding <= stride
+
+
 def phases_align(kernel: int, stride: int, padding: int) -> bool:
     """True when every phase's taps fit one ceil(k / s)-wide kernel at the same offsets.
 
@@ -116,7 +126,7 @@ def conv_transpose2d_by_phases(
     height, width = x.shape[-2:]
     out_h = (height - 1) * stride - 2 * padding + k + output_padding
     out_w = (width - 1) * stride - 2 * padding + k + output_padding
-    if out_h + extra > stride * height or out_w + extra > stride * width:
+    if not phases_cover(k, stride, padding, output_padding, extra):
         raise ValueError(
             f"a {k}x{k} stride-{stride} padding-{padding} transposed convolution (+{extra}) "
             "reaches past the phases' rows; use F.conv_transpose2d"
@@ -162,13 +172,12 @@ class PhaseConvTranspose2d(nn.ConvTranspose2d):
             and self.dilation == (1, 1)
             and self.groups == 1
             and self.padding_mode == "zeros"
-            and k + q - 2 * p <= s
+            and phases_cover(k, s, p, q)
             and phases_align(k, s, p)
         )
 
-    def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
-        if output_size is not None or not self.uses_phases():
-            return super().forward(x, output_size)
+    def by_phases(self, x: torch.Tensor, extra: int = 0) -> torch.Tensor:
+        """This layer through `conv_transpose2d_by_phases` (`extra` as there)."""
         return conv_transpose2d_by_phases(
             x,
             self.weight,
@@ -176,4 +185,10 @@ class PhaseConvTranspose2d(nn.ConvTranspose2d):
             self.stride[0],
             self.padding[0],
             self.output_padding[0],
+            extra=extra,
         )
+
+    def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
+        if output_size is not None or not self.uses_phases():
+            return super().forward(x, output_size)
+        return self.by_phases(x)

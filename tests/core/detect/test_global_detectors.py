@@ -82,6 +82,19 @@ def test_reconstruct_batch_pads_odd_sizes_and_crops_back(tiny_global):
     ae.eval()
 
 
+def test_a_detector_refuses_networks_in_training_mode(tiny_global):
+    # It scores with BatchNorm-folded copies, which would otherwise hide a train-mode network.
+    image, _ = _crop()
+    detector = detector_from_weights("patchdiff_tiny")
+    detector.autoencoder.train()
+    with pytest.raises(ValueError, match="auto-encoder is in training mode"):
+        detector.score(image)
+    detector.autoencoder.eval()
+    detector.model.train()
+    with pytest.raises(ValueError, match="detector's model is in training mode"):
+        detector.score(image)
+
+
 def test_patchdiff_sees_the_uint8_reconstruction(tiny_global):
     # The "uint8 round trip": at test time PatchDiff compares the image with the *quantised*
     # reconstruction, exactly the kind of input it was trained on (seed §12.12).
